@@ -1,0 +1,1 @@
+"""The project's Lightning callbacks, installed as ``vipr.callbacks``."""
