@@ -1,0 +1,5 @@
+import sys
+
+from vipr.cli import main
+
+sys.exit(main())

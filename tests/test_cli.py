@@ -1,0 +1,90 @@
+"""The vipr command line: dispatch, help, config composition, user-facing errors."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from vipr import cli
+
+TESTS = Path(__file__).parent
+
+
+def write_configs(tmp_path):
+    (tmp_path / "trainer").mkdir()
+    (tmp_path / "trainer" / "cpu.yaml").write_text(
+        "accelerator: cpu\nmax_epochs: 1\nenable_progress_bar: false\nenable_model_summary: false\n"
+        "logger: false\nenable_checkpointing: false\n"
+    )
+    (tmp_path / "base.yaml").write_text(
+        "trainer: trainer/cpu.yaml\n"
+        "model:\n  class_path: tiny_lightning.TinyRegressor\n  init_args:\n    width: 4\n"
+        "data:\n  class_path: tiny_lightning.TinyData\n"
+    )
+    (tmp_path / "overlay.yaml").write_text(
+        "trainer:\n  max_epochs: 3\nmodel:\n  init_args:\n    width: ${trainer.max_epochs}\n"
+    )
+    return tmp_path / "base.yaml", tmp_path / "overlay.yaml"
+
+
+def test_help_lists_every_command(capsys):
+    assert cli.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    for name in [*cli.LIGHTNING_COMMANDS, *cli.EXTRA_COMMANDS]:
+        assert f"  {name} " in out
+
+
+def test_every_extra_command_resolves():
+    for command in cli.EXTRA_COMMANDS.values():
+        assert callable(command.function())
+
+
+def test_unknown_command(capsys):
+    assert cli.main(["frobnicate"]) == 2
+    assert "unknown command 'frobnicate'" in capsys.readouterr().err
+
+
+def test_configs_compose_and_interpolate(tmp_path, capsys):
+    base, overlay = write_configs(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["fit", "--config", str(base), "--config", str(overlay), "--print_config"])
+    assert exit_info.value.code == 0
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["trainer"]["max_epochs"] == 3  # the later file wins
+    assert printed["trainer"]["accelerator"] == "cpu"  # the nested trainer file was read
+    assert printed["model"]["init_args"]["width"] == 3  # OmegaConf interpolation
+
+
+def test_fit_runs_a_lightning_module(tmp_path):
+    base, _ = write_configs(tmp_path)
+    args = ["fit", "--config", str(base), "--trainer.default_root_dir", str(tmp_path / "run")]
+    assert cli.main(args) == 0
+    assert (tmp_path / "run" / "config.yaml").exists()
+    # Rerunning into the same folder (a requeued job) must not fail on the saved config.
+    assert cli.main(args) == 0
+
+
+def run_vipr(*args, cwd=None):
+    """Run the console entry point in a fresh process, as a user would."""
+    env = {**os.environ, "PYTHONPATH": str(TESTS)}
+    return subprocess.run([sys.executable, "-m", "vipr", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd, env=env, timeout=120)
+
+
+def test_user_errors_are_one_line_and_exit_2(tmp_path):
+    base, _ = write_configs(tmp_path)
+    result = run_vipr("fit", "--config", base, "--data.init_args.root", tmp_path / "nowhere",
+                      "--trainer.default_root_dir", tmp_path / "run")
+    assert result.returncode == 2
+    last_line = result.stderr.strip().splitlines()[-1]
+    assert last_line.startswith("vipr: error: ") and "nowhere: no such dataset root" in last_line
+    assert "Traceback" not in result.stderr
+
+
+def test_console_script_help():
+    result = run_vipr("--help")
+    assert result.returncode == 0
+    assert "synth" in result.stdout and "fit" in result.stdout
