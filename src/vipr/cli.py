@@ -67,8 +67,13 @@ def run_lightning_cli(args: list[str] | None):
     LightningCLI warns when it is given ``args`` while ``sys.argv`` also holds arguments, so
     the console script passes None.
     """
+    from jsonargparse import set_parsing_settings
     from lightning.pytorch import LightningDataModule, LightningModule
     from lightning.pytorch.cli import LightningCLI
+
+    # "omegaconf+" resolves ${...} once all --config files are merged, so an overlay can refer
+    # to a key that another file sets; written as ${trainer.max_epochs}, without the subcommand.
+    set_parsing_settings(omegaconf_absolute_to_relative_paths=True)
 
     return LightningCLI(
         LightningModule,
@@ -76,7 +81,7 @@ def run_lightning_cli(args: list[str] | None):
         subclass_mode_model=True,
         subclass_mode_data=True,
         args=args,
-        parser_kwargs={"parser_mode": "omegaconf", "prog": "vipr"},
+        parser_kwargs={"parser_mode": "omegaconf+", "prog": "vipr"},
         # A requeued cluster job reruns into the same folder; refusing to overwrite the saved
         # config there would fail every resume (NOTES.md, LightningCLI).
         save_config_kwargs={"overwrite": True},
