@@ -1,0 +1,241 @@
+"""Reader for the Industry-style CSV layout (images + labels p, q; DESIGN.md §3.3).
+
+Layout under ``ROOT``::
+
+    ROOT/<sequence>/images/*.png|jpg     the images, one flat folder per recording
+    ROOT/<sequence>/poses.csv            header image,x,y,z,qw,qx,qy,qz (+ optional timestamp,
+                                         camera), then one row per image
+    ROOT/TrainSplit.txt, TestSplit.txt   optional: sequence folder names, one a line ("#" lines
+                                         are comments, blank lines are ignored)
+
+Columns are found by header name, in any order; other names are an error. ``image`` is a file
+name inside ``images/``; ``x, y, z`` the camera centre in metres and ``qw, qx, qy, qz`` the
+camera-to-world quaternion, w first (normalised on reading; a norm further than 0.01 from 1 is a
+malformed row; flipped to w >= 0). ``timestamp`` is in seconds. Every image in ``images/`` needs
+a row and every row its image.
+
+Streams: without a ``camera`` column a recording is one camera stream (``"cam0"``), named
+``"<scene>/<sequence>"``; with it, each camera is its own stream, named
+``"<scene>/<sequence>/<camera>"``. Frames are in ``timestamp`` order where that column is given,
+else in file order. ``<scene>`` is the name of ``ROOT`` (or of each folder in ``scenes``).
+
+Split selection: where ``ROOT`` has TrainSplit.txt or TestSplit.txt, the file of the requested
+split lists the sequences to read (it must then exist and list at least one). Where ``ROOT`` has
+neither, every sequence folder (a folder with a poses.csv) is read, whatever the split: such a
+root holds one split only, e.g. ``industry/train`` and ``industry/test``.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+import torch
+
+from vipr.data._utils import (
+    Split,
+    check_frame_count,
+    check_root,
+    check_split,
+    natural_key,
+    parse_number,
+    read_list_file,
+    scene_folders,
+    unit_quaternion,
+)
+from vipr.data.records import Sequence
+from vipr.errors import DataError
+
+__all__ = ["read_industry_csv", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "SPLIT_FILES"]
+
+REQUIRED_COLUMNS = ("image", "x", "y", "z", "qw", "qx", "qy", "qz")
+OPTIONAL_COLUMNS = ("timestamp", "camera")
+SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
+POSES_FILE = "poses.csv"
+IMAGES_FOLDER = "images"
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+DEFAULT_CAMERA = "cam0"
+
+
+def read_industry_csv(root: str | Path, split: Split, scenes: list[str] | None = None) -> list[Sequence]:
+    """Read the ``split`` sequences of the CSV layout under ``root``.
+
+    Args:
+        root: the folder holding the sequence folders (and the optional split files).
+        split: ``"train"`` or ``"test"``.
+        scenes: folder names under ``root``, each laid out like a ``root``; None reads ``root``
+            itself where it holds sequence folders, else every sub-folder that does.
+
+    Returns:
+        One :class:`Sequence` per recording and camera, with ``(N, 3)`` camera centres,
+        ``(N, 4)`` camera-to-world quaternions (w, x, y, z), w >= 0, float64, and ``(N,)``
+        timestamps where the file has them.
+    """
+    root = check_root(root)
+    check_split(split)
+    folders = scene_folders(root, scenes, _is_scene, expected=f"<sequence>/{POSES_FILE} folders")
+    sequences = []
+    for scene, folder in folders:
+        for sequence_folder in _sequence_folders(folder, split):
+            sequences.extend(_read_recording(scene, sequence_folder))
+    return sequences
+
+
+def _is_scene(folder: Path) -> bool:
+    return any((folder / name).is_file() for name in SPLIT_FILES.values()) or any(
+        (child / POSES_FILE).is_file() for child in folder.iterdir() if child.is_dir()
+    )
+
+
+def _sequence_folders(folder: Path, split: Split) -> list[Path]:
+    """The recording folders of ``split`` under one dataset folder (see the module docstring)."""
+    if not any((folder / name).is_file() for name in SPLIT_FILES.values()):
+        recordings = sorted(
+            (child for child in folder.iterdir() if (child / POSES_FILE).is_file()),
+            key=lambda child: natural_key(child.name),
+        )
+        if not recordings:
+            raise DataError(f"{folder}: no sequence folders with a {POSES_FILE} found")
+        return recordings
+
+    split_path = folder / SPLIT_FILES[split]
+    entries = read_list_file(split_path, "split file")
+    if not entries:
+        raise DataError(f"{split_path}: no sequences listed (expected sequence folder names, one a line)")
+    recordings: list[Path] = []
+    for line_number, entry in entries:
+        recording = folder / entry
+        if not recording.is_dir():
+            raise DataError(f"{split_path}:{line_number}: lists {entry!r}, but {recording} does not exist")
+        if not (recording / POSES_FILE).is_file():
+            raise DataError(
+                f"{split_path}:{line_number}: lists {entry!r}, but {recording / POSES_FILE} does not exist"
+            )
+        if recording in recordings:
+            raise DataError(f"{split_path}:{line_number}: lists {entry!r} a second time")
+        recordings.append(recording)
+    return recordings
+
+
+def _read_recording(scene: str, folder: Path) -> list[Sequence]:
+    """The camera streams of one recording folder, cameras in natural order."""
+    csv_path = folder / POSES_FILE
+    images_folder = folder / IMAGES_FOLDER
+    if not images_folder.is_dir():
+        raise DataError(f"{csv_path}: missing image folder {images_folder}")
+    # One listing per recording: existence checks come from it, not one stat per image.
+    with os.scandir(images_folder) as listing:
+        file_names = {item.name for item in listing}
+
+    try:
+        with csv_path.open(newline="", encoding="utf-8") as file:
+            reader = csv.reader(file)
+            columns, rows = _read_rows(csv_path, reader, file_names)
+    except UnicodeDecodeError:
+        raise DataError(f"{csv_path}: expected a UTF-8 text CSV file, got binary data") from None
+    except csv.Error as error:
+        raise DataError(f"{csv_path}:{reader.line_num}: malformed CSV ({error})") from None
+
+    listed = {row["image"] for row in rows}
+    image_names = {name for name in file_names if name.lower().endswith(IMAGE_SUFFIXES)}
+    unlisted = sorted(image_names - listed, key=natural_key)
+    if unlisted:
+        raise DataError(f"{images_folder / unlisted[0]}: image has no row in {csv_path}")
+
+    streams: dict[str, list[dict]] = {}
+    for row in rows:
+        streams.setdefault(row["camera"], []).append(row)
+
+    sequences = []
+    for camera in sorted(streams, key=natural_key):
+        frames = streams[camera]
+        if "timestamp" in columns:
+            # sorted() is stable: rows with equal timestamps keep their file order.
+            frames = sorted(frames, key=lambda row: row["timestamp"])
+        name = f"{scene}/{folder.name}/{camera}" if "camera" in columns else f"{scene}/{folder.name}"
+        check_frame_count(name, len(frames), csv_path)
+        sequences.append(
+            Sequence(
+                name=name,
+                scene=scene,
+                camera=camera,
+                images=tuple(images_folder / row["image"] for row in frames),
+                positions=torch.tensor([row["position"] for row in frames], dtype=torch.float64),
+                quaternions=torch.tensor([row["quaternion"] for row in frames], dtype=torch.float64),
+                timestamps=(
+                    torch.tensor([row["timestamp"] for row in frames], dtype=torch.float64)
+                    if "timestamp" in columns
+                    else None
+                ),
+            )
+        )
+    return sequences
+
+
+def _read_rows(csv_path: Path, reader, file_names: set[str]) -> tuple[list[str], list[dict]]:
+    """The header's column names and the parsed rows of one poses.csv, in file order.
+
+    Each row is ``{"image": name, "position": (x, y, z), "quaternion": (w, x, y, z) unit, w >= 0,
+    "timestamp": float | None, "camera": str}``. ``file_names`` are those in the images folder.
+    """
+    expected = f"{','.join(REQUIRED_COLUMNS)} (optionally also {', '.join(OPTIONAL_COLUMNS)})"
+    header = next(reader, None)
+    if header is None:
+        raise DataError(f"{csv_path}: empty file, expected the header {expected}")
+    columns = [column.strip() for column in header]
+    for column in columns:
+        if column not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS:
+            raise DataError(f"{csv_path}:1: unknown column {column!r} in the header, expected {expected}")
+        if columns.count(column) > 1:
+            raise DataError(f"{csv_path}:1: column {column!r} appears twice in the header")
+    missing = [column for column in REQUIRED_COLUMNS if column not in columns]
+    if missing:
+        raise DataError(
+            f"{csv_path}:1: header lacks column{'s' if len(missing) > 1 else ''} {', '.join(missing)}, "
+            f"expected {expected}"
+        )
+    index = {column: position for position, column in enumerate(columns)}
+
+    rows: list[dict] = []
+    first_line: dict[str, int] = {}
+    for cells in reader:
+        line_number = reader.line_num
+        if not any(cell.strip() for cell in cells):
+            continue
+        where = f"{csv_path}:{line_number}"
+        if len(cells) != len(columns):
+            raise DataError(f"{where}: expected {len(columns)} values ({','.join(columns)}), got {len(cells)}")
+        cells = [cell.strip() for cell in cells]
+
+        image = cells[index["image"]]
+        if not image:
+            raise DataError(f"{where}: column image is empty, expected an image file name")
+        if image in first_line:
+            raise DataError(
+                f"{where}: image {image} is listed a second time (first on line {first_line[image]})"
+            )
+        first_line[image] = line_number
+        if image not in file_names:
+            raise DataError(f"{where}: missing image {csv_path.parent / IMAGES_FOLDER / image}")
+
+        number = {
+            column: parse_number(cells[index[column]], where, f"column {column}")
+            for column in REQUIRED_COLUMNS[1:] + ("timestamp",)
+            if column in index
+        }
+        camera = cells[index["camera"]] if "camera" in index else DEFAULT_CAMERA
+        if not camera:
+            raise DataError(f"{where}: column camera is empty, expected a camera name")
+        rows.append(
+            {
+                "image": image,
+                "position": (number["x"], number["y"], number["z"]),
+                "quaternion": unit_quaternion(number["qw"], number["qx"], number["qy"], number["qz"], where),
+                "timestamp": number.get("timestamp"),
+                "camera": camera,
+            }
+        )
+    if not rows:
+        raise DataError(f"{csv_path}: no rows after the header")
+    return columns, rows
