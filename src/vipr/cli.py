@@ -16,8 +16,12 @@ import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from vipr.errors import ViprError
+
+# Applied before any --config: what every stage shares.
+DEFAULTS = Path(__file__).with_name("defaults.yaml")
 
 LIGHTNING_COMMANDS = {
     "fit": "train a stage (APR, RPR, PE or E2E) from a config",
@@ -61,27 +65,58 @@ def run_extra_command(name: str, args: list[str]):
                     parser_mode="omegaconf")
 
 
-def run_lightning_cli(args: list[str] | None):
+def lightning_cli_class():
+    """The LightningCLI subclass with vipr's run-folder layout (DESIGN.md §5).
+
+    ``trainer.default_root_dir`` is the run folder: unless a logger is configured, a CSVLogger
+    logs straight into it (no ``lightning_logs/version_N``), so that ``config.yaml``,
+    ``metrics.json`` and ``checkpoints/last.ckpt`` sit at ``runs/<name>/``.
+    """
+    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.cli import LightningCLI
+    from lightning.pytorch.loggers import CSVLogger
+
+    class ViprCLI(LightningCLI):
+        def add_arguments_to_parser(self, parser) -> None:
+            # Always present, so every stage writes checkpoints/last.ckpt (see defaults.yaml).
+            parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
+
+        def instantiate_trainer(self, **kwargs):
+            trainer_config = self._get(self.config_init, "trainer", default={})
+            if trainer_config.get("logger") in (None, True):
+                root = trainer_config.get("default_root_dir") or "runs/default"
+                trainer_config["logger"] = CSVLogger(save_dir=root, name="", version="")
+            return super().instantiate_trainer(**kwargs)
+
+    return ViprCLI
+
+
+def run_lightning_cli(args: list[str] | None, run: bool = True):
     """Run LightningCLI on ``args`` (``fit --config …``), or on ``sys.argv`` when None.
 
     LightningCLI warns when it is given ``args`` while ``sys.argv`` also holds arguments, so
-    the console script passes None.
+    the console script passes None. With ``run=False`` there is no subcommand in ``args``:
+    model, data and trainer are only instantiated (the config tests do that).
     """
     from jsonargparse import set_parsing_settings
     from lightning.pytorch import LightningDataModule, LightningModule
-    from lightning.pytorch.cli import LightningCLI
 
     # "omegaconf+" resolves ${...} once all --config files are merged, so an overlay can refer
     # to a key that another file sets; written as ${trainer.max_epochs}, without the subcommand.
     set_parsing_settings(omegaconf_absolute_to_relative_paths=True)
-
-    return LightningCLI(
+    return lightning_cli_class()(
         LightningModule,
         LightningDataModule,
         subclass_mode_model=True,
         subclass_mode_data=True,
         args=args,
-        parser_kwargs={"parser_mode": "omegaconf+", "prog": "vipr"},
+        parser_kwargs={
+            "parser_mode": "omegaconf+",
+            "prog": "vipr",
+            **({command: {"default_config_files": [str(DEFAULTS)]} for command in LIGHTNING_COMMANDS}
+               if run else {"default_config_files": [str(DEFAULTS)]}),
+        },
+        run=run,
         # A requeued cluster job reruns into the same folder; refusing to overwrite the saved
         # config there would fail every resume (NOTES.md, LightningCLI).
         save_config_kwargs={"overwrite": True},

@@ -118,6 +118,21 @@ class Sequence:
     def __len__(self) -> int:
         return len(self.images)
 
+    def slice(self, start: int, stop: int, name: str | None = None) -> "Sequence":
+        """Frames ``start … stop-1`` as a sequence of their own (e.g. a held-out tail)."""
+        return Sequence(
+            name=name or self.name,
+            scene=self.scene,
+            camera=self.camera,
+            images=self.images[start:stop],
+            positions=self.positions[start:stop],
+            quaternions=self.quaternions[start:stop],
+            depths=None if self.depths is None else self.depths[start:stop],
+            timestamps=None if self.timestamps is None else self.timestamps[start:stop],
+            intrinsics=self.intrinsics,
+            metadata=self.metadata,
+        )
+
 
 @dataclass(frozen=True)
 class Window:

@@ -1,0 +1,25 @@
+# APR+LSTM baseline with the paper's settings, for a GPU: 224² crops, α₁ = 1, β₁ = 30.
+# 7-Scenes (the released layout, e.g. data/7scenes/chess/seq-01/...); pick scenes with --data.scenes '[chess]'.
+# ImageNet weights: --model.pretrained_backbone /path/to/googlenet-1378be20.pth (a local file; never downloaded).
+trainer:
+  default_root_dir: runs/7scenes/apr_lstm
+  max_epochs: 300
+  precision: 16-mixed
+model:
+  class_path: vipr.models.apr.APRModule
+  init_args:
+    temporal: lstm
+    alpha: 1.0
+    beta: 30.0
+    learning_rate: 1.0e-4
+    backbone_learning_rate: 1.0e-5
+data:
+  class_path: vipr.data.datamodule.PoseDataModule
+  init_args:
+    root: data/7scenes
+    format: 7scenes
+    scenes: [chess]
+    short_side: 256
+    crop: 224
+    batch_size: 32
+    num_workers: 8

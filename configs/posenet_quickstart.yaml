@@ -1,0 +1,19 @@
+# PoseNet baseline (single frame t; the paper's Table 1) on the quickstart data, on a CPU.
+trainer:
+  default_root_dir: runs/quickstart/posenet
+  accelerator: cpu
+  max_epochs: 8
+model:
+  class_path: vipr.models.apr.APRModule
+  init_args:
+    frames: 1
+    learning_rate: 3.0e-4
+data:
+  class_path: vipr.data.datamodule.PoseDataModule
+  init_args:
+    root: data/quickstart
+    image_frames: [1]
+    short_side: 72
+    crop: 64
+    batch_size: 16
+    num_workers: 2

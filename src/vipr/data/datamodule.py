@@ -1,0 +1,218 @@
+"""The DataModule every stage trains from: windows of 4 frames of one camera stream.
+
+``--data.root`` and ``--data.format`` select the dataset (DESIGN.md §6). Workers decode and
+resize images (uint8, so the host-to-device copy is small); cropping, colour jitter and the
+conversion to float run on the device in :meth:`PoseDataModule.on_after_batch_transfer`
+(kornia), with the same random parameters for the frames of a sample.
+
+A batch is a dict:
+
+* ``images``: ``(B, F, 3, crop, crop)`` float in [0, 1] after the hook (F = len(image_frames));
+* ``positions`` ``(B, 4, 3)`` and ``quaternions`` ``(B, 4, 4)``: the window's poses, float32,
+  camera-to-world, (w, x, y, z);
+* ``sequence``: B sequence names; ``start``: ``(B,)`` index of the window's first frame.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import torch
+from lightning.pytorch import LightningDataModule
+from torch.utils.data import DataLoader, Dataset
+
+from vipr.data.augmentation import WindowAugmentation
+from vipr.data.images import load_rgb
+from vipr.data.readers import Format, read_sequences
+from vipr.data.records import WINDOW_SIZE, Sequence, Window, make_windows
+from vipr.data.statistics import TrainingStatistics, load_or_compute_statistics
+from vipr.errors import ConfigError, DataError
+
+
+class WindowDataset(Dataset):
+    """Windows with the images of ``image_frames`` (indices into the window) decoded."""
+
+    def __init__(self, windows: list[Window], image_frames: list[int], short_side: int | None):
+        self.windows = windows
+        self.image_frames = image_frames
+        self.short_side = short_side
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def __getitem__(self, index: int) -> dict:
+        window = self.windows[index]
+        item = {
+            "positions": window.positions.float(),
+            "quaternions": window.quaternions.float(),
+            "sequence": window.sequence.name,
+            "start": window.start,
+        }
+        if self.image_frames:
+            item["images"] = torch.stack([load_rgb(window.images[i], self.short_side) for i in self.image_frames])
+        return item
+
+
+def split_holdout(sequences: list[Sequence], fraction: float) -> tuple[list[Sequence], list[Sequence]]:
+    """Hold out the last ``fraction`` of each training sequence for validation.
+
+    A contiguous tail rather than random frames: neighbouring frames are nearly identical, so
+    randomly held-out frames would measure memorisation, not generalisation.
+    """
+    train, validation = [], []
+    for sequence in sequences:
+        held = int(round(len(sequence) * fraction))
+        if held >= WINDOW_SIZE and len(sequence) - held >= WINDOW_SIZE:
+            train.append(sequence.slice(0, len(sequence) - held))
+            validation.append(sequence.slice(len(sequence) - held, len(sequence)))
+        else:
+            train.append(sequence)
+    return train, validation
+
+
+class PoseDataModule(LightningDataModule):
+    """Windows of 4 consecutive frames from a dataset in any supported format.
+
+    Args:
+        root: dataset folder.
+        format: ``7scenes`` (also the synthetic data), ``cambridge`` or ``csv``.
+        scenes: scenes (sub-folders) to use; None for all.
+        image_frames: which frames of the window t-1, t, t+1, t+2 (indices 0-3) to load images
+            for: ``[0, 1, 2]`` for the APR, ``[1]`` for single-frame PoseNet.
+        short_side: images are resized so that their shorter side has this length (pixels);
+            None keeps the stored size.
+        crop: side of the square crop fed to the network (paper: 224).
+        batch_size: windows per batch.
+        num_workers: DataLoader worker processes.
+        validation: ``holdout`` (the tail of each training sequence), ``test`` (the test split,
+            as much of the PoseNet literature does) or ``none``.
+        holdout_fraction: fraction of each training sequence held out with ``validation=holdout``.
+        stride: frames between the starts of consecutive training windows.
+        augment: random resized crops and colour jitter during training (else centre crops).
+        crop_scale: area range of the random crops.
+        color_jitter: strength of brightness, contrast and saturation jitter.
+        cache_dir: where statistics (and later flow) are cached; default ``<root>/.vipr-cache``.
+    """
+
+    def __init__(
+        self,
+        root: str,
+        format: Format = "7scenes",
+        scenes: list[str] | None = None,
+        image_frames: list[int] = [0, 1, 2],  # noqa: B006 - jsonargparse needs a literal default
+        short_side: int | None = 256,
+        crop: int = 224,
+        batch_size: int = 16,
+        num_workers: int = 2,
+        validation: Literal["holdout", "test", "none"] = "holdout",
+        holdout_fraction: float = 0.1,
+        stride: int = 1,
+        augment: bool = True,
+        crop_scale: tuple[float, float] = (0.6, 1.0),
+        color_jitter: float = 0.3,
+        cache_dir: str | None = None,
+    ):
+        super().__init__()
+        if any(not 0 <= index < WINDOW_SIZE for index in image_frames):
+            raise ConfigError(f"data.image_frames must be indices 0-{WINDOW_SIZE - 1}, got {image_frames}")
+        if short_side is not None and short_side < crop:
+            raise ConfigError(f"data.short_side ({short_side}) must be at least data.crop ({crop})")
+        if not 0.0 <= holdout_fraction < 1.0:
+            raise ConfigError(f"data.holdout_fraction must be in [0, 1), got {holdout_fraction}")
+        self.root = Path(root).expanduser()
+        self.format = format
+        self.scenes = scenes
+        self.image_frames = list(image_frames)
+        self.short_side = short_side
+        self.crop = crop
+        self.batch_size = batch_size
+        self.num_workers = num_workers
+        self.validation = validation
+        self.holdout_fraction = holdout_fraction
+        self.stride = stride
+        self.augment = augment
+        self.cache_dir = Path(cache_dir).expanduser() if cache_dir else self.root / ".vipr-cache"
+        self.augmentation = WindowAugmentation(
+            crop, scale=crop_scale, brightness=color_jitter, contrast=color_jitter, saturation=color_jitter,
+            hue=min(color_jitter, 0.1) / 5,
+        )
+        self.statistics: TrainingStatistics | None = None
+        self.sequences: dict[str, list[Sequence]] = {}
+
+    # -- reading ---------------------------------------------------------------------------
+    def _read(self, split: Literal["train", "test"]) -> list[Sequence]:
+        if not self.root.is_dir():
+            raise DataError(f"data.root {self.root}: no such folder (generate one with `vipr synth --out {self.root}`)")
+        return read_sequences(self.root, self.format, split, self.scenes)
+
+    def setup(self, stage: str) -> None:
+        if stage in ("fit", "validate") and "train" not in self.sequences:
+            train = self._read("train")
+            if self.validation == "holdout":
+                train, validation = split_holdout(train, self.holdout_fraction)
+            elif self.validation == "test":
+                validation = self._read("test")
+            else:
+                validation = []
+            self.sequences["train"], self.sequences["validation"] = train, validation
+            if self.statistics is None:
+                self.statistics = self._statistics(train)
+        if stage in ("test", "predict") and "test" not in self.sequences:
+            self.sequences["test"] = self._read("test")
+            if self.statistics is None:
+                # Test runs normally take statistics from the checkpoint (model buffers); these
+                # are for models that have none.
+                self.statistics = self._statistics(self._read("train"))
+
+    def _statistics(self, sequences: list[Sequence]) -> TrainingStatistics:
+        try:
+            self.cache_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise DataError(f"data.cache_dir {self.cache_dir}: cannot create it ({error.strerror}); "
+                            "set --data.cache_dir to a writable folder") from None
+        return load_or_compute_statistics(sequences, self.short_side, self.cache_dir)
+
+    # -- loaders ---------------------------------------------------------------------------
+    def windows(self, split: str) -> list[Window]:
+        stride = self.stride if split == "train" else 1
+        return make_windows(self.sequences.get(split, []), WINDOW_SIZE, stride)
+
+    def _loader(self, split: str, shuffle: bool) -> DataLoader:
+        dataset = WindowDataset(self.windows(split), self.image_frames, self.short_side)
+        return DataLoader(
+            dataset,
+            batch_size=self.batch_size,
+            shuffle=shuffle,
+            num_workers=self.num_workers,
+            persistent_workers=self.num_workers > 0,
+            pin_memory=torch.cuda.is_available(),
+            drop_last=shuffle and len(dataset) > self.batch_size,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader | list:
+        return self._loader("validation", shuffle=False) if self.sequences.get("validation") else []
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+    # -- on the device ---------------------------------------------------------------------
+    def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
+        if "images" in batch:
+            train = self.augment and self.trainer is not None and self.trainer.training
+            batch["images"] = self.augmentation(batch["images"], train=train)
+        return batch
+
+    # -- checkpoint ------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"statistics": self.statistics.to_json()} if self.statistics is not None else {}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        if "statistics" in state_dict:
+            self.statistics = TrainingStatistics.from_json(state_dict["statistics"])

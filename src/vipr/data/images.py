@@ -1,0 +1,41 @@
+"""Decoding frames from disk into tensors (the only place that opens colour images)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from vipr.errors import DataError
+
+# OpenCV's own threads fight DataLoader workers for the same cores.
+cv2.setNumThreads(1)
+
+
+def resize_shape(height: int, width: int, short_side: int) -> tuple[int, int]:
+    """``(H, W)`` with the shorter side scaled to ``short_side``, aspect ratio kept."""
+    scale = short_side / min(height, width)
+    return max(1, round(height * scale)), max(1, round(width * scale))
+
+
+def load_rgb(path: Path, short_side: int | None = None) -> torch.Tensor:
+    """Read an image as a ``(3, H, W)`` uint8 RGB tensor, optionally resized (area filter)
+    so that its shorter side is ``short_side``.
+
+    Raises:
+        DataError: the file is missing, empty or not a decodable image.
+    """
+    data = np.fromfile(str(path), dtype=np.uint8) if Path(path).is_file() else None
+    if data is None:
+        raise DataError(f"{path}: image file is missing")
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if image is None:
+        raise DataError(f"{path}: not a decodable image ({data.size} bytes)")
+    if short_side is not None:
+        height, width = resize_shape(*image.shape[:2], short_side)
+        if (height, width) != image.shape[:2]:
+            image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+    image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))

@@ -1,0 +1,166 @@
+"""APR stage (paper §3.1): the LightningModule that trains :class:`AbsolutePoseNet`.
+
+Thin on purpose: it wires the network, the pose loss (α₁, β₁), the median metrics and the
+optimizer. The same module is the PoseNet baseline (``frames: 1``) and the APR+LSTM baseline
+(``temporal: lstm``) of the paper's Table 1.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from lightning.pytorch import LightningModule
+
+from vipr.data.statistics import TrainingStatistics
+from vipr.errors import ConfigError
+from vipr.evaluation import PoseEvaluation
+from vipr.geometry import pose_loss, position_error
+from vipr.nets.apr import AbsolutePoseNet
+
+STAGE = "apr"
+# Window index of frame t (the window is t-1, t, t+1, t+2): the frame every stage reports.
+CENTRE = 1
+
+
+class APRModule(LightningModule):
+    """Absolute pose regression on frames t-1, t, t+1 (or t alone for PoseNet).
+
+    Args:
+        frames: frames per sample, centred on t: 3 (t-1, t, t+1) or 1 (t, PoseNet).
+        head_width: units of each frame's dense head (paper: 2048).
+        dropout: dropout in the heads.
+        temporal: ``none`` (the paper's APR) or ``lstm`` (the APR+LSTM baseline).
+        lstm_hidden: hidden units of that LSTM.
+        pretrained_backbone: local path to ImageNet GoogLeNet weights (torchvision's
+            ``googlenet-*.pth``); never downloaded. None trains from scratch.
+        alpha, beta: loss weights α₁, β₁ of ``α‖p̂−p‖₂ + β‖q̂−q/‖q‖‖₂`` (paper: 1 and 30).
+        learning_rate, weight_decay: Adam's.
+        backbone_learning_rate: Adam learning rate of the GoogLeNet encoder; None for
+            ``learning_rate`` (a smaller one suits ImageNet weights).
+    """
+
+    def __init__(
+        self,
+        frames: int = 3,
+        head_width: int = 2048,
+        dropout: float = 0.5,
+        temporal: Literal["none", "lstm"] = "none",
+        lstm_hidden: int = 256,
+        pretrained_backbone: str | None = None,
+        alpha: float = 1.0,
+        beta: float = 30.0,
+        learning_rate: float = 1e-4,
+        weight_decay: float = 0.0,
+        backbone_learning_rate: float | None = None,
+    ):
+        super().__init__()
+        if frames not in (1, 3):
+            raise ConfigError(f"model.frames must be 1 (PoseNet) or 3 (APR), got {frames}")
+        self.save_hyperparameters()
+        self.network = AbsolutePoseNet(frames=frames, head_width=head_width, dropout=dropout, temporal=temporal,
+                                       lstm_hidden=lstm_hidden, pretrained_backbone=pretrained_backbone)
+        # Normalisation travels in the checkpoint, so later stages and test runs use exactly
+        # what training used (see vipr.data.statistics).
+        self.register_buffer("image_mean", torch.full((3,), 0.5))
+        self.register_buffer("image_std", torch.full((3,), 0.25))
+        self.register_buffer("position_mean", torch.zeros(3))
+        self.register_buffer("position_scale", torch.ones(()))
+        self.register_buffer("has_statistics", torch.zeros((), dtype=torch.bool))
+        self.evaluation = PoseEvaluation()
+
+    # The window indices of the frames this network sees, centred on t.
+    @property
+    def window_frames(self) -> list[int]:
+        return [CENTRE] if self.hparams.frames == 1 else [CENTRE - 1, CENTRE, CENTRE + 1]
+
+    def set_statistics(self, statistics: TrainingStatistics) -> None:
+        self.image_mean.copy_(torch.tensor(statistics.image_mean))
+        self.image_std.copy_(torch.tensor(statistics.image_std))
+        self.position_mean.copy_(torch.tensor(statistics.position_mean))
+        self.position_scale.fill_(statistics.position_scale)
+        self.has_statistics.fill_(True)
+
+    def _take_statistics(self) -> None:
+        datamodule = getattr(self.trainer, "datamodule", None)
+        if not bool(self.has_statistics) and getattr(datamodule, "statistics", None) is not None:
+            self.set_statistics(datamodule.statistics)
+        if getattr(datamodule, "image_frames", self.window_frames) != self.window_frames:
+            raise ConfigError(f"data.image_frames is {datamodule.image_frames} but model.frames={self.hparams.frames} "
+                              f"needs {self.window_frames}")
+
+    def on_fit_start(self) -> None:
+        self._take_statistics()
+
+    def on_test_start(self) -> None:
+        self._take_statistics()
+
+    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, F, 3, H, W)`` images in [0, 1] → p ``(B, F, 3)`` metres, q ``(B, F, 4)`` (unnormalised)."""
+        normalised = (images - self.image_mean.view(1, 1, 3, 1, 1)) / self.image_std.view(1, 1, 3, 1, 1)
+        p, q = self.network(normalised)
+        return self.position_mean + self.position_scale * p, q
+
+    def _step(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        p_hat, q_hat = self(batch["images"])
+        p = batch["positions"][:, self.window_frames]
+        q = batch["quaternions"][:, self.window_frames]
+        loss = pose_loss(p_hat, q_hat, p, q, alpha=self.hparams.alpha, beta=self.hparams.beta) * len(self.window_frames)
+        return loss, p_hat, q_hat, p, q
+
+    def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
+        loss, p_hat, _, p, _ = self._step(batch)
+        size = len(batch["sequence"])
+        self.log("train/loss", loss, prog_bar=True, batch_size=size)
+        self.log("train/position_error_m", position_error(p_hat, p).mean(), batch_size=size)
+        return loss
+
+    def _evaluate(self, batch: dict, prefix: str) -> None:
+        loss, p_hat, q_hat, p, q = self._step(batch)
+        self.log(f"{prefix}/loss", loss, batch_size=len(batch["sequence"]))
+        t = self.window_frames.index(CENTRE)
+        self.evaluation.update(batch["sequence"], batch["start"] + CENTRE, p_hat[:, t], q_hat[:, t], p[:, t], q[:, t])
+
+    def on_validation_epoch_start(self) -> None:
+        self.evaluation.reset()
+
+    def validation_step(self, batch: dict, batch_index: int) -> None:
+        self._evaluate(batch, "val")
+
+    def on_validation_epoch_end(self) -> None:
+        if len(self.evaluation):
+            summary = self.evaluation.summary()
+            self.log("val/position_median_m", summary["position_median_m"], prog_bar=True)
+            self.log("val/orientation_median_deg", summary["orientation_median_deg"], prog_bar=True)
+
+    def on_test_epoch_start(self) -> None:
+        self.evaluation.reset()
+
+    def test_step(self, batch: dict, batch_index: int) -> None:
+        self._evaluate(batch, "test")
+
+    def on_test_epoch_end(self) -> None:
+        metrics = self.evaluation.write(self.trainer.log_dir or self.trainer.default_root_dir, "test",
+                                        {"stage": STAGE, "method": self.method})
+        self.log("test/position_median_m", metrics["position_median_m"])
+        self.log("test/orientation_median_deg", metrics["orientation_median_deg"])
+
+    @property
+    def method(self) -> str:
+        """The method's name in reports: ``posenet``, ``apr`` or ``apr_lstm`` (Table 1)."""
+        if self.hparams.frames == 1:
+            return "posenet"
+        return "apr_lstm" if self.hparams.temporal == "lstm" else "apr"
+
+    def configure_optimizers(self):
+        backbone = list(self.network.encoder.parameters())
+        backbone_ids = {id(parameter) for parameter in backbone}
+        rest = [parameter for parameter in self.parameters() if id(parameter) not in backbone_ids]
+        backbone_lr = self.hparams.backbone_learning_rate or self.hparams.learning_rate
+        return torch.optim.Adam(
+            [{"params": backbone, "lr": backbone_lr}, {"params": rest, "lr": self.hparams.learning_rate}],
+            weight_decay=self.hparams.weight_decay,
+        )
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["vipr_stage"] = STAGE
