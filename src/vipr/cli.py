@@ -68,13 +68,29 @@ def run_extra_command(name: str, args: list[str]):
 def lightning_cli_class():
     """The LightningCLI subclass with vipr's run-folder layout (DESIGN.md §5).
 
-    ``trainer.default_root_dir`` is the run folder: unless a logger is configured, a CSVLogger
-    logs straight into it (no ``lightning_logs/version_N``), so that ``config.yaml``,
-    ``metrics.json`` and ``checkpoints/last.ckpt`` sit at ``runs/<name>/``.
+    ``trainer.default_root_dir`` is the run folder ``runs/<name>/``: ``config.yaml`` (of the
+    fit), ``checkpoints/last.ckpt``, ``metrics.json`` and ``predictions/`` sit directly in it.
+    Unless a logger is configured, a CSVLogger writes ``logs/<command>/version_N/metrics.csv``
+    there, a new version per run, so that a resumed or test run never overwrites the metrics
+    of an earlier one.
     """
     from lightning.pytorch.callbacks import ModelCheckpoint
-    from lightning.pytorch.cli import LightningCLI
+    from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
     from lightning.pytorch.loggers import CSVLogger
+
+    class RunFolderSaveConfig(SaveConfigCallback):
+        """Saves the resolved config of a fit as ``<run folder>/config.yaml`` (other commands:
+        in their log folder), overwriting, so that a requeued job reruns into its folder."""
+
+        def setup(self, trainer, pl_module, stage: str) -> None:
+            if self.already_saved:
+                return
+            folder = Path(trainer.default_root_dir if stage == "fit" else trainer.log_dir)
+            if trainer.is_global_zero:
+                folder.mkdir(parents=True, exist_ok=True)
+                self.parser.save(self.config, str(folder / self.config_filename), skip_none=False,
+                                 overwrite=True, multifile=self.multifile)
+            self.already_saved = True
 
     class ViprCLI(LightningCLI):
         def add_arguments_to_parser(self, parser) -> None:
@@ -83,12 +99,19 @@ def lightning_cli_class():
 
         def instantiate_trainer(self, **kwargs):
             trainer_config = self._get(self.config_init, "trainer", default={})
+            root = Path(trainer_config.get("default_root_dir") or "runs/default")
             if trainer_config.get("logger") in (None, True):
-                root = trainer_config.get("default_root_dir") or "runs/default"
-                trainer_config["logger"] = CSVLogger(save_dir=root, name="", version="")
-            return super().instantiate_trainer(**kwargs)
+                trainer_config["logger"] = CSVLogger(save_dir=root / "logs", name=self.subcommand or "run")
+            callbacks = [self._get(self.config_init, key) for key in self._parser(self.subcommand).callback_keys]
+            for callback in callbacks:
+                if isinstance(callback, ModelCheckpoint) and callback.dirpath is None:
+                    callback.dirpath = str(root / "checkpoints")
+            if trainer_config.get("enable_checkpointing") is False:
+                callbacks = [callback for callback in callbacks if not isinstance(callback, ModelCheckpoint)]
+            # Lightning's own instantiate_trainer, with the callback list decided above.
+            return self._instantiate_trainer({**trainer_config, **kwargs}, callbacks)
 
-    return ViprCLI
+    return ViprCLI, RunFolderSaveConfig
 
 
 def run_lightning_cli(args: list[str] | None, run: bool = True):
@@ -104,9 +127,11 @@ def run_lightning_cli(args: list[str] | None, run: bool = True):
     # "omegaconf+" resolves ${...} once all --config files are merged, so an overlay can refer
     # to a key that another file sets; written as ${trainer.max_epochs}, without the subcommand.
     set_parsing_settings(omegaconf_absolute_to_relative_paths=True)
-    return lightning_cli_class()(
+    cli_class, save_config_class = lightning_cli_class()
+    return cli_class(
         LightningModule,
         LightningDataModule,
+        save_config_callback=save_config_class,
         subclass_mode_model=True,
         subclass_mode_data=True,
         args=args,
@@ -117,9 +142,6 @@ def run_lightning_cli(args: list[str] | None, run: bool = True):
                if run else {"default_config_files": [str(DEFAULTS)]}),
         },
         run=run,
-        # A requeued cluster job reruns into the same folder; refusing to overwrite the saved
-        # config there would fail every resume (NOTES.md, LightningCLI).
-        save_config_kwargs={"overwrite": True},
         auto_configure_optimizers=False,
     )
 

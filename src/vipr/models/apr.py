@@ -140,7 +140,7 @@ class APRModule(LightningModule):
         self._evaluate(batch, "test")
 
     def on_test_epoch_end(self) -> None:
-        metrics = self.evaluation.write(self.trainer.log_dir or self.trainer.default_root_dir, "test",
+        metrics = self.evaluation.write(self.trainer.default_root_dir, "test",
                                         {"stage": STAGE, "method": self.method})
         self.log("test/position_median_m", metrics["position_median_m"])
         self.log("test/orientation_median_deg", metrics["orientation_median_deg"])
