@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["BoxIndex", "Hits", "slab_test", "cast_rays"]
+__all__ = ["BoxIndex", "Hits", "slab_test", "entry_axis", "cast_rays"]
 
 
 @dataclass(frozen=True)
@@ -76,7 +76,7 @@ def _safe_inverse(directions: torch.Tensor) -> torch.Tensor:
 
 def slab_test(
     origins: torch.Tensor, inverse_directions: torch.Tensor, box_min: torch.Tensor, box_max: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Entry and exit parameters of R rays through M boxes.
 
     Args:
@@ -85,14 +85,31 @@ def slab_test(
         box_min, box_max: ``(M, 3)``.
 
     Returns:
-        ``t_near (R, M)``, ``t_far (R, M)`` and ``axis (R, M)`` int64, the axis of ``t_near``.
-        A ray hits a box in front of it where ``t_far >= t_near`` and ``t_near > 0``.
+        ``t_near (R, M)`` and ``t_far (R, M)``. A ray hits a box in front of it where
+        ``t_far >= t_near`` and ``t_near > 0``.
     """
-    t1 = (box_min[None] - origins[:, None]) * inverse_directions[:, None]
-    t2 = (box_max[None] - origins[:, None]) * inverse_directions[:, None]
-    t_near, axis = torch.minimum(t1, t2).max(dim=-1)
-    t_far = torch.maximum(t1, t2).amin(dim=-1)
-    return t_near, t_far, axis
+    t_near = t_far = None
+    # One axis at a time: (R, M) temporaries instead of (R, M, 3) ones, which is faster.
+    for axis in range(3):
+        low = (box_min[:, axis] - origins[:, axis, None]) * inverse_directions[:, axis, None]
+        high = (box_max[:, axis] - origins[:, axis, None]) * inverse_directions[:, axis, None]
+        near, far = torch.minimum(low, high), torch.maximum(low, high)
+        t_near = near if t_near is None else torch.maximum(t_near, near)
+        t_far = far if t_far is None else torch.minimum(t_far, far)
+    return t_near, t_far
+
+
+def entry_axis(
+    origins: torch.Tensor, inverse_directions: torch.Tensor, box_min: torch.Tensor, box_max: torch.Tensor
+) -> torch.Tensor:
+    """The axis (0, 1, 2) of the face through which each of R rays enters its box, ``(R,)`` int64.
+
+    All arguments are ``(R, 3)``: one box per ray. The entry face is the axis whose near slab
+    parameter is the largest (the first such axis on a tie, at an edge).
+    """
+    low = (box_min - origins) * inverse_directions
+    high = (box_max - origins) * inverse_directions
+    return torch.minimum(low, high).argmax(dim=-1)
 
 
 def cast_rays(
@@ -150,7 +167,7 @@ def _test_group(rays, group, origins, inverse, box_min, box_max, index, t_min, b
     if rays.numel() == 0:
         return
     low, high = index.group_min[group : group + 1], index.group_max[group : group + 1]
-    near, far, _ = slab_test(origins[rays], inverse[rays], low, high)
+    near, far = slab_test(origins[rays], inverse[rays], low, high)
     # A ray may start inside a group's bounds (a camera between the two racks of a bay group),
     # so the entry is clamped to 0; the group is skipped where it starts beyond the nearest hit.
     near, far = near[:, 0].clamp_min(0.0), far[:, 0]
@@ -158,11 +175,11 @@ def _test_group(rays, group, origins, inverse, box_min, box_max, index, t_min, b
     if rays.numel() == 0:
         return
     members = index.members[group]
-    near, far, axis = slab_test(origins[rays], inverse[rays], box_min[members], box_max[members])
+    near, far = slab_test(origins[rays], inverse[rays], box_min[members], box_max[members])
     near = torch.where((far >= near) & (near > t_min), near, torch.full_like(near, float("inf")))
     nearest, which = near.min(dim=1)
     better = nearest < best_t[rays]
-    rays, which = rays[better], which[better]
+    rays, boxes = rays[better], members[which[better]]
     best_t[rays] = nearest[better]
-    best_box[rays] = members[which]
-    best_axis[rays] = axis[better].gather(1, which[:, None]).squeeze(1)
+    best_box[rays] = boxes
+    best_axis[rays] = entry_axis(origins[rays], inverse[rays], box_min[boxes], box_max[boxes])
