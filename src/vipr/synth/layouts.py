@@ -14,7 +14,8 @@ Warehouse (x along the hall's width, y along its depth, z up)::
           x = 0                                                          x = W
 
 Walls are panels of plain white, plain black (the paper's ambiguous, textureless walls),
-corrugated metal, concrete blocks, rolling doors and window bands; the ceiling has skylights
+corrugated metal, concrete blocks, rolling doors and window bands, with a few big numbered
+boards as landmarks; the ceiling has skylights
 (sky: depth 0) and rows of lamps. Racks have uprights, orange beams with bay codes, decks and
 goods (cardboard boxes, plastic crates, wrapped pallets) of random sizes with printed numbers;
 the floor has slab joints, stains, yellow lines, hatched zones and painted cell numbers.
@@ -79,6 +80,14 @@ def _xy(along: int, u: tuple[float, float], w: tuple[float, float], z: tuple[flo
     if along == 0:
         return (u[0], w[0], z[0]), (u[1], w[1], z[1])
     return (w[0], u[0], z[0]), (w[1], u[1], z[1])
+
+
+def _positions(low: float, high: float, spacing: float) -> list[float]:
+    """Evenly spread positions from ``low`` to ``high``, about ``spacing`` apart (at least one)."""
+    count = max(1, round((high - low) / spacing) + 1)
+    if count == 1:
+        return [(low + high) / 2]
+    return [low + (high - low) * i / (count - 1) for i in range(count)]
 
 
 def _jitter(rng: random.Random, colour, amount: float = 0.08):
@@ -158,6 +167,35 @@ def _ceiling(b: SceneBuilder, width: float, depth: float, height: float, skyligh
             b.box((x - 0.6, row - 0.12, height - 0.8), (x + 0.6, row + 0.12, height - 0.7), Material.LAMP,
                   (1.0, 0.97, 0.9), obstacle=False)
             b.light(x, row, height - 0.9, 5.5)
+
+
+SIGN_COLOURS = [(0.8, 0.1, 0.1), (0.1, 0.25, 0.75), (0.1, 0.55, 0.2), (0.85, 0.65, 0.05), (0.5, 0.15, 0.6),
+                (0.05, 0.55, 0.6), (0.9, 0.4, 0.05), (0.75, 0.1, 0.45)]
+
+
+def _signs(b: SceneBuilder, width: float, depth: float, height: float, spots: list[tuple[str, float]]) -> None:
+    """Big numbered boards on the walls (landmarks): one per ``(wall, position along it)``.
+
+    Low boards (2.4-3.4 m) where no rack stands in front of the wall, banners high up (above
+    the racks) elsewhere, so that every part of the hall has something to recognise it by.
+    """
+    previous_wall = None
+    for number, (wall, centre, low) in enumerate(spots, start=1):
+        if wall != previous_wall:  # one group per wall: boards far apart share no bounds
+            b.new_group()
+            previous_wall = wall
+        z0, z1 = (2.4, 3.4) if low else (min(5.7, height - 2.0), min(6.5, height - 1.2))
+        half = 0.8
+        colour = SIGN_COLOURS[(number - 1) % len(SIGN_COLOURS)]
+        if wall == "south":
+            low_corner, high_corner = (centre - half, 0.0, z0), (centre + half, 0.04, z1)
+        elif wall == "north":
+            low_corner, high_corner = (centre - half, depth - 0.04, z0), (centre + half, depth, z1)
+        elif wall == "west":
+            low_corner, high_corner = (0.0, centre - half, z0), (0.04, centre + half, z1)
+        else:
+            low_corner, high_corner = (width - 0.04, centre - half, z0), (width, centre + half, z1)
+        b.box(low_corner, high_corner, Material.SIGN, colour, number, obstacle=False)
 
 
 def _goods(b: SceneBuilder, along: int, u0: float, u1: float, w_front: float, facing: int,
@@ -307,6 +345,15 @@ def build_warehouse(spec: SceneSpec, seed: int) -> Scene:
     row += 1
     south_start = round(width * 0.4, 1)
     _rack_row(b, 0, south_start, int((width - 1.0 - south_start) // BAY_LENGTH), 0.1, +1, rack_height, levels, row)
+
+    # Landmark boards: low ones on the racks-free walls (the east wall, the loading area, the
+    # gap in the north racks), banners above the wall racks every 8 m.
+    spots = [("east", depth / 4, True), ("east", 3 * depth / 4, True),
+             ("south", south_start / 2, True), ("north", 1.0 + (gap + 0.5) * BAY_LENGTH, True)]
+    spots += [("north", x, False) for x in _positions(2.0, width - 2.0, 8.0) if abs(x - spots[3][1]) > 2.0]
+    spots += [("south", x, False) for x in _positions(south_start + 1.0, width - 2.0, 8.0)]
+    spots += [("west", y, False) for y in _positions(3.0, depth - 3.0, 8.0)]
+    _signs(b, width, depth, height, spots)
 
     # A block of rack rows running north-south at the west end, with aisles between them.
     y_start, y_end = 2.6, depth - 2.6

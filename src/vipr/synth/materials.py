@@ -52,6 +52,7 @@ class Material(IntEnum):
     SCREEN = 21
     BOOK = 22
     PLANT = 23
+    SIGN = 24
 
 
 class FaceCoordinates:
@@ -380,6 +381,16 @@ def _poster(s: _Surface) -> torch.Tensor:
     return _mix(colour, _rgb(0.1, 0.1, 0.12, colour), ink)
 
 
+def _sign(s: _Surface) -> torch.Tensor:
+    """A big coloured board with a white border and a white number: a landmark seen from afar."""
+    f = s.face
+    border = ~box_mask(f.a, f.b, 0.06, 0.06, f.width - 0.06, f.height - 0.06)
+    colour = _mix(s.colour.clone(), _rgb(0.95, 0.95, 0.95, s.colour), border)
+    left, top = f.width * 0.2, f.height * 0.15
+    ink = digits_mask((f.a - left) / (f.width * 0.6), (f.b - top) / (f.height * 0.7), s.number, 2)
+    return _mix(colour, _rgb(0.97, 0.97, 0.97, colour), ink & f.vertical)
+
+
 def _screen(s: _Surface) -> torch.Tensor:
     return s.colour
 
@@ -421,6 +432,7 @@ _TEXTURES = {
     Material.SCREEN: _screen,
     Material.BOOK: _book,
     Material.PLANT: _plant,
+    Material.SIGN: _sign,
 }
 
 # Materials that emit light: drawn at their albedo, no lighting applied.
