@@ -339,6 +339,24 @@ def test_render_frame_sees_sky_through_a_skylight_as_invalid_depth():
     assert (scene.material[frame.surface] == Material.FLOOR).all()
 
 
+def test_screen_space_culling_changes_no_hit():
+    """The renderer casts each group only against the pixels of its screen rectangle; casting
+    every ray against every group must give the same hits."""
+    from vipr.synth.raycast import cast_rays
+    from vipr.synth.render import camera_rays
+
+    preset = PRESETS["industry3"]
+    scene = build_scene(preset.scene, 1)
+    intrinsics = preset.rig.intrinsics(32, 24)
+    plan = plan_runs(preset, scene.region, 1)[0]
+    times = plan.trajectory.frame_times(plan.frames)[::150]
+    poses = preset.rig.camera_poses(plan.trajectory.rig_poses(times)).reshape(-1, 4, 4)
+    frame = render_frames(scene, intrinsics, poses)
+    origins, directions = camera_rays(intrinsics, poses)
+    hits = cast_rays(origins, directions, scene.box_min, scene.box_max, scene.index)
+    assert torch.equal(frame.surface.reshape(-1), hits.box)
+
+
 def test_effects_lighting_and_blur():
     colour = torch.rand(1, 3, 24, 32, generator=torch.Generator().manual_seed(0))
     assert torch.allclose(apply_lighting(colour, Effects(gain=0.5)), colour * 0.5)

@@ -64,13 +64,22 @@ def camera_rays(intrinsics: Intrinsics, poses: torch.Tensor):
     return origins.reshape(-1, 3).to(torch.float32), directions.reshape(-1, 3).to(torch.float32)
 
 
+# Box corners as (x, y, z) choices of low (0) or high (1), and the 12 edges between them.
+_CORNER_BITS = torch.tensor([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)], dtype=torch.bool)
+_EDGES = torch.tensor([(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1])
+# Parts of a box nearer to the camera plane than this are left out of its screen rectangle; a
+# pixel ray meets them only within a few centimetres of the camera, where trajectories never go.
+_NEAR_PLANE_M = 0.02
+
+
 def _group_rays(index, intrinsics: Intrinsics, poses: torch.Tensor) -> tuple[list, list[int]]:
     """Which rays of B frames can hit each group, and a near-to-far order of the groups.
 
-    A group's bounds lie, where all 8 corners are in front of a camera, inside the rectangle
-    that the projected corners span (the projection of a convex set is the convex hull of the
-    projected corners); only those pixels (plus one pixel for rounding) are cast against it.
-    A group straddling the camera plane gets the whole frame, one behind it none.
+    A group's bounds, clipped to the half space in front of the camera (``z ≥ 2 cm``), project
+    into the rectangle spanned by the projections of the clipped box's vertices: the corners
+    in front and the points where edges cross the plane (the projection of a convex set is the
+    convex hull of its projected vertices). Only the pixels of that rectangle, plus one for
+    rounding, are cast against the group; a group behind the camera gets none.
 
     Returns:
         Per group the int64 indices into the ``B·H·W`` rays (row-major per frame), and the
@@ -78,31 +87,32 @@ def _group_rays(index, intrinsics: Intrinsics, poses: torch.Tensor) -> tuple[lis
     """
     height, width = intrinsics.height, intrinsics.width
     low, high = index.group_min.to(torch.float64), index.group_max.to(torch.float64)  # (C, 3)
-    bits = torch.tensor([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)], dtype=torch.bool)
-    corners = torch.where(bits[None], high[:, None], low[:, None])  # (C, 8, 3)
+    corners = torch.where(_CORNER_BITS[None], high[:, None], low[:, None])  # (C, 8, 3)
     rotation, centre = poses[:, :3, :3].to(torch.float64), poses[:, :3, 3].to(torch.float64)
     relative = corners[None] - centre[:, None, None]  # (B, C, 8, 3)
     camera = (rotation.transpose(-1, -2)[:, None, None] * relative[..., None, :]).sum(-1)
-    z = camera[..., 2]
-    near_plane = 1e-3
-    in_front = (z > near_plane).all(-1)  # (B, C)
-    behind = (z <= near_plane).all(-1)
-    z_safe = z.clamp_min(near_plane)
-    u = intrinsics.fx * camera[..., 0] / z_safe + intrinsics.cx
-    v = intrinsics.fy * camera[..., 1] / z_safe + intrinsics.cy
-    u0 = torch.floor(u.amin(-1)) - 1
-    u1 = torch.ceil(u.amax(-1)) + 1
-    v0 = torch.floor(v.amin(-1)) - 1
-    v1 = torch.ceil(v.amax(-1)) + 1
-    full = ~in_front & ~behind
+    start, end = camera[..., _EDGES[:, 0], :], camera[..., _EDGES[:, 1], :]  # (B, C, 12, 3)
+    z_start, z_end = start[..., 2], end[..., 2]
+    crosses = (z_start - _NEAR_PLANE_M) * (z_end - _NEAR_PLANE_M) < 0
+    fraction = ((_NEAR_PLANE_M - z_start) / torch.where(crosses, z_end - z_start, torch.ones_like(z_end)))
+    crossing = start + fraction[..., None] * (end - start)
+    points = torch.cat((camera, crossing), dim=-2)  # (B, C, 20, 3)
+    usable = torch.cat((camera[..., 2] >= _NEAR_PLANE_M, crosses), dim=-1)
+    z = points[..., 2].clamp_min(_NEAR_PLANE_M)
+    u = intrinsics.fx * points[..., 0] / z + intrinsics.cx
+    v = intrinsics.fy * points[..., 1] / z + intrinsics.cy
+    infinity = torch.full_like(u, float("inf"))
+    u0 = torch.floor(torch.where(usable, u, infinity).amin(-1)) - 1  # (B, C); +inf where behind
+    u1 = torch.ceil(torch.where(usable, u, -infinity).amax(-1)) + 1
+    v0 = torch.floor(torch.where(usable, v, infinity).amin(-1)) - 1
+    v1 = torch.ceil(torch.where(usable, v, -infinity).amax(-1)) + 1
     columns = torch.arange(width, dtype=torch.float64)
     rows = torch.arange(height, dtype=torch.float64)
     group_rays = []
     for group in range(low.shape[0]):
         in_columns = (columns[None] >= u0[:, group, None]) & (columns[None] <= u1[:, group, None])  # (B, W)
         in_rows = (rows[None] >= v0[:, group, None]) & (rows[None] <= v1[:, group, None])  # (B, H)
-        mask = in_front[:, group, None, None] & in_rows[:, :, None] & in_columns[:, None, :]
-        mask = mask | full[:, group, None, None]
+        mask = in_rows[:, :, None] & in_columns[:, None, :]
         group_rays.append(mask.reshape(-1).nonzero().squeeze(1))
     mean_centre = centre.mean(0)
     gap = torch.maximum(low - mean_centre, mean_centre - high).clamp_min(0.0)
