@@ -15,8 +15,8 @@ Warehouse (x along the hall's width, y along its depth, z up)::
 
 Walls are panels of plain white, plain black (the paper's ambiguous, textureless walls),
 corrugated metal, concrete blocks, rolling doors and window bands, with a few big numbered
-boards as landmarks; the ceiling has skylights
-(sky: depth 0) and rows of lamps. Racks have uprights, orange beams with bay codes, decks and
+boards as landmarks; the ceiling has skylights (sky: depth 0) and rows of lamps. Racks have
+uprights, orange beams with bay codes, decks and
 goods (cardboard boxes, plastic crates, wrapped pallets) of random sizes with printed numbers;
 the floor has slab joints, stains, yellow lines, hatched zones and painted cell numbers.
 """
@@ -95,7 +95,11 @@ def _jitter(rng: random.Random, colour, amount: float = 0.08):
 
 
 def _walls(b: SceneBuilder, width: float, depth: float, height: float) -> list[tuple[float, float, float]]:
-    """Wall panels of random length and style; returns the centres of window bands (daylight)."""
+    """Wall panels of random length and style; returns the centres of window bands (daylight).
+
+    Every hall gets at least one plain black panel (on the east wall) and one plain white panel
+    (on the south wall): the paper's ambiguous, textureless walls (§4.1).
+    """
     styles = {
         # wall: ((style, weight), ...); the east wall is mostly plain black, as in the paper's hall.
         "south": ((Material.WALL_DOOR, 2), ("white", 2), (Material.WALL_CORRUGATED, 2), (Material.WALL_WINDOWS, 1)),
@@ -103,43 +107,53 @@ def _walls(b: SceneBuilder, width: float, depth: float, height: float) -> list[t
         "west": ((Material.WALL_BLOCKS, 2), (Material.WALL_CORRUGATED, 2), (Material.WALL_DOOR, 1), ("black", 1)),
         "east": (("black", 3), (Material.WALL_WINDOWS, 1), ("white", 1), (Material.WALL_CORRUGATED, 1)),
     }
-    thickness = 0.2
-    windows = []
+    panels = []  # (wall, start, end, style)
     for wall, length in (("south", width), ("north", width), ("west", depth), ("east", depth)):
-        b.new_group()
         cursor = 0.0
         while cursor < length - 1e-6:
             size = b.rng.uniform(3.0, 7.0)
             if length - (cursor + size) < 2.0:
                 size = length - cursor
             style = b.rng.choices([s for s, _ in styles[wall]], [w for _, w in styles[wall]])[0]
-            if style == "white":
-                material, colour = Material.WALL_PLAIN, WHITE
-            elif style == "black":
-                material, colour = Material.WALL_PLAIN, BLACK
-            elif style == Material.WALL_CORRUGATED:
-                material, colour = style, b.rng.choice(CORRUGATED_COLOURS)
-            elif style == Material.WALL_BLOCKS:
-                material, colour = style, _jitter(b.rng, (0.72, 0.71, 0.68))
-            else:
-                material, colour = style, _jitter(b.rng, (0.8, 0.78, 0.74))
-            a0, a1 = cursor, cursor + size
-            if wall == "south":
-                low, high = (a0, -thickness, 0.0), (a1, 0.0, height)
-                centre = ((a0 + a1) / 2, 0.6)
-            elif wall == "north":
-                low, high = (a0, depth, 0.0), (a1, depth + thickness, height)
-                centre = ((a0 + a1) / 2, depth - 0.6)
-            elif wall == "west":
-                low, high = (-thickness, a0, 0.0), (0.0, a1, height)
-                centre = (0.6, (a0 + a1) / 2)
-            else:
-                low, high = (width, a0, 0.0), (width + thickness, a1, height)
-                centre = (width - 0.6, (a0 + a1) / 2)
-            b.box(low, high, material, colour, obstacle=False)
-            if material == Material.WALL_WINDOWS:
-                windows.append((centre[0], centre[1], 3.4))
-            cursor = a1
+            panels.append([wall, cursor, cursor + size, style])
+            cursor += size
+    for required, wall in (("black", "east"), ("white", "south")):
+        if not any(panel[3] == required for panel in panels):
+            longest = max((panel for panel in panels if panel[0] == wall), key=lambda panel: panel[2] - panel[1])
+            longest[3] = required
+
+    thickness = 0.2
+    windows = []
+    previous_wall = None
+    for wall, a0, a1, style in panels:
+        if wall != previous_wall:
+            b.new_group()
+            previous_wall = wall
+        if style == "white":
+            material, colour = Material.WALL_PLAIN, WHITE
+        elif style == "black":
+            material, colour = Material.WALL_PLAIN, BLACK
+        elif style == Material.WALL_CORRUGATED:
+            material, colour = style, b.rng.choice(CORRUGATED_COLOURS)
+        elif style == Material.WALL_BLOCKS:
+            material, colour = style, _jitter(b.rng, (0.72, 0.71, 0.68))
+        else:
+            material, colour = style, _jitter(b.rng, (0.8, 0.78, 0.74))
+        if wall == "south":
+            low, high = (a0, -thickness, 0.0), (a1, 0.0, height)
+            centre = ((a0 + a1) / 2, 0.6)
+        elif wall == "north":
+            low, high = (a0, depth, 0.0), (a1, depth + thickness, height)
+            centre = ((a0 + a1) / 2, depth - 0.6)
+        elif wall == "west":
+            low, high = (-thickness, a0, 0.0), (0.0, a1, height)
+            centre = (0.6, (a0 + a1) / 2)
+        else:
+            low, high = (width, a0, 0.0), (width + thickness, a1, height)
+            centre = (width - 0.6, (a0 + a1) / 2)
+        b.box(low, high, material, colour, obstacle=False)
+        if material == Material.WALL_WINDOWS:
+            windows.append((centre[0], centre[1], 3.4))
     return windows
 
 
