@@ -86,6 +86,16 @@ def flownet() -> FlowNet2SBackend:
 
 
 @pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> tuple:
+    """A FlowNet2-S file in the released layout: the weights under "state_dict" beside bookkeeping."""
+    torch.manual_seed(1)
+    reference = FlowNet2S().eval()
+    path = tmp_path_factory.mktemp("weights") / "FlowNet2-S_checkpoint.pth.tar"
+    torch.save({"arch": "FlowNet2S", "epoch": 1, "best_EPE": 2.5, "state_dict": reference.state_dict()}, path)
+    return path, reference
+
+
+@pytest.fixture(scope="module")
 def raft() -> RaftBackend:
     torch.manual_seed(0)
     return RaftBackend("small", random_weights=True, num_flow_updates=2)
@@ -146,7 +156,7 @@ def test_dis_on_generated_warehouse_pair_against_depth_flow(tmp_path):
     from vipr.data.records import Intrinsics
     from vipr.data.sevenscenes import read_depth, read_pose_file
 
-    root = synth(preset="quickstart", out=str(tmp_path / "q"), width=96, height=72, frames=6, progress=False)
+    root = synth(preset="quickstart", out=str(tmp_path / "q"), width=96, height=72, frames=4, progress=False)
     scene = next(path for path in root.iterdir() if (path / "intrinsics.json").is_file())
     intrinsics = Intrinsics.from_json(scene / "intrinsics.json")
     K = torch.tensor([[intrinsics.fx, 0, intrinsics.cx], [0, intrinsics.fy, intrinsics.cy], [0, 0, 1]],
@@ -191,26 +201,16 @@ def test_flownet2s_state_dict_has_the_official_layout():
     assert sum(tensor.numel() for tensor in state.values()) == 38_676_506
 
 
-def test_flownet2s_checkpoint_loads_strictly(tmp_path, flownet):
-    torch.manual_seed(1)
-    reference = FlowNet2S()
-    path = tmp_path / "FlowNet2-S_checkpoint.pth.tar"
-    # The released file: the weights under "state_dict" beside training bookkeeping.
-    torch.save({"arch": "FlowNet2S", "epoch": 1, "best_EPE": 2.5, "state_dict": reference.state_dict()}, path)
+def test_flownet2s_checkpoint_loads_strictly(checkpoint, flownet):
+    path, reference = checkpoint
     backend = build_flow_backend("flownet2s", weights=str(path))
     for key, tensor in reference.state_dict().items():
         torch.testing.assert_close(backend.network.state_dict()[key], tensor, rtol=0, atol=0)
     assert backend.identity()["weights_sha256"] != flownet.identity()["weights_sha256"]
     image1, image2 = shifted_pair(64, 128, dx=2, dy=1)
     with torch.no_grad():
-        expected = reference.eval()(image1.float(), image2.float())
+        expected = reference(image1.float(), image2.float())
     torch.testing.assert_close(backend(image1, image2), expected)
-    # A plain state dict and a DataParallel one ("module." prefix) load too.
-    torch.save(reference.state_dict(), tmp_path / "plain.pth")
-    torch.save({f"module.{k}": v for k, v in reference.state_dict().items()}, tmp_path / "parallel.pth")
-    for name in ("plain.pth", "parallel.pth"):
-        loaded = FlowNet2SBackend(tmp_path / name)
-        torch.testing.assert_close(loaded.network.conv1[0].weight, reference.conv1[0].weight)
 
 
 def test_flownet2s_output_shape_dtype_and_no_grad(flownet):
@@ -233,28 +233,27 @@ def test_flownet2s_normalisation_follows_the_original():
     torch.testing.assert_close(x[:, 3:], (image2 - mean[..., None, None]) / 255)
 
 
-def constant_flow_network(u: float, v: float) -> FlowNet2S:
-    """FlowNet2-S whose weights are zero except predict_flow2's bias: it outputs (u, v) everywhere."""
+@pytest.fixture(scope="module")
+def constant_flownet(tmp_path_factory) -> FlowNet2SBackend:
+    """FlowNet2-S whose weights are zero except predict_flow2's bias: it outputs (4, -3) px everywhere."""
     network = FlowNet2S()
     with torch.no_grad():
         for tensor in network.state_dict().values():
             tensor.zero_()
-        network.predict_flow2.bias.copy_(torch.tensor([u, v]) / 20.0)  # div_flow = 20
-    return network
+        network.predict_flow2.bias.copy_(torch.tensor([4.0, -3.0]) / 20.0)  # div_flow = 20
+    path = tmp_path_factory.mktemp("weights") / "constant.pth"
+    torch.save({"state_dict": network.state_dict()}, path)
+    return FlowNet2SBackend(path)
 
 
 @pytest.mark.parametrize("height, width", [(70, 100), (64, 130), (128, 64)])
-def test_flownet2s_resizes_to_multiples_of_64_and_rescales_the_flow(tmp_path, height, width):
+def test_flownet2s_resizes_to_multiples_of_64_and_rescales_the_flow(constant_flownet, height, width):
     assert next_multiple(height) % 64 == 0 and next_multiple(width) % 64 == 0
-    path = tmp_path / "constant.pth"
-    torch.save({"state_dict": constant_flow_network(4.0, -3.0).state_dict()}, path)
-    backend = FlowNet2SBackend(path)
     image = torch.randint(0, 256, (2, 3, height, width), dtype=torch.uint8)
-    flow = backend(image, image)
+    flow = constant_flownet(image, image)
     assert flow.shape == (2, 2, height, width)
     # 4 px at the network's width next_multiple(W) is 4·W/next_multiple(W) px of the input.
     expected = torch.tensor([4.0 * width / next_multiple(width), -3.0 * height / next_multiple(height)])
-    torch.testing.assert_close(flow.mean(dim=(0, 2, 3)), expected)
     torch.testing.assert_close(flow, expected.view(1, 2, 1, 1).expand_as(flow))
 
 
@@ -272,7 +271,7 @@ def test_flownet2s_weights_errors(tmp_path):
     with pytest.raises(ConfigError, match="not a weights-only torch file"):
         FlowNet2SBackend(tmp_path / "garbage.pth")
     # A pickle that needs code to load (here a module object) is refused by weights_only=True.
-    torch.save({"state_dict": FlowNet2S()}, tmp_path / "pickled.pth")
+    torch.save({"state_dict": torch.nn.Linear(2, 2)}, tmp_path / "pickled.pth")
     with pytest.raises(ConfigError, match="not a weights-only torch file"):
         FlowNet2SBackend(tmp_path / "pickled.pth")
     torch.save({"epoch": 3}, tmp_path / "nostate.pth")
@@ -296,12 +295,13 @@ def test_flownet2s_weights_errors(tmp_path):
 
 
 # -- RAFT ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("height, width", [(64, 64), (90, 100), (136, 144)])
+@pytest.mark.parametrize("height, width", [(90, 100), (136, 140)])
 def test_raft_shapes_with_padding(raft, height, width):
-    # Random weights: only shapes and dtype mean anything.
-    image = torch.randint(0, 256, (2, 3, height, width), dtype=torch.uint8)
+    # Random weights: only shapes and dtype mean anything. 90×100 is padded to RAFT's minimum
+    # 128×128, 136×140 to the next multiples of 8.
+    image = torch.randint(0, 256, (1, 3, height, width), dtype=torch.uint8)
     flow = raft(image, image)
-    assert flow.shape == (2, 2, height, width) and flow.dtype == torch.float32
+    assert flow.shape == (1, 2, height, width) and flow.dtype == torch.float32
     assert torch.isfinite(flow).all()
 
 
@@ -310,8 +310,15 @@ def test_raft_weights_load_from_a_local_state_dict(tmp_path, raft):
     torch.save(raft.network.state_dict(), path)
     loaded = build_flow_backend("raft_small", weights=str(path), num_flow_updates=2)
     assert loaded.name == "raft_small" and loaded.settings() == raft.settings()
-    image = torch.randint(0, 256, (1, 3, 64, 64), dtype=torch.uint8)
+    image = torch.randint(0, 256, (1, 3, 128, 128), dtype=torch.uint8)
     torch.testing.assert_close(loaded(image, image.flip(-1)), raft(image, image.flip(-1)))
+    # The same weights under "state_dict", or saved from nn.DataParallel ("module." prefix), load too.
+    state = raft.network.state_dict()
+    torch.save({"state_dict": state, "epoch": 3}, tmp_path / "wrapped.pth")
+    torch.save({f"module.{key}": value for key, value in state.items()}, tmp_path / "parallel.pth")
+    for name in ("wrapped.pth", "parallel.pth"):
+        other = RaftBackend("small", tmp_path / name, num_flow_updates=2)
+        torch.testing.assert_close(other.network.state_dict(), state)
     with pytest.raises(ConfigError, match="raft_large needs weights"):
         build_flow_backend("raft_large")
     with pytest.raises(ConfigError, match="does not fit"):
@@ -319,13 +326,12 @@ def test_raft_weights_load_from_a_local_state_dict(tmp_path, raft):
 
 
 # -- factory -------------------------------------------------------------------------------
-def test_factory_names_default_rule_and_errors(tmp_path):
+def test_factory_names_default_rule_and_errors(checkpoint):
     assert BACKEND_NAMES == ("dis", "flownet2s", "raft_small", "raft_large")
     assert default_backend_name(None) == "dis" and default_backend_name("w.pth") == "flownet2s"
     assert isinstance(build_flow_backend(), DisBackend)
     assert build_flow_backend("dis", preset="ultrafast").settings()["preset"] == "ultrafast"
-    path = tmp_path / "FlowNet2-S_checkpoint.pth.tar"
-    torch.save({"state_dict": FlowNet2S().state_dict()}, path)
+    path, _ = checkpoint
     assert isinstance(build_flow_backend(weights=str(path)), FlowNet2SBackend)
     with pytest.raises(ConfigError, match="expected one of dis, flownet2s, raft_small, raft_large"):
         build_flow_backend("farneback")

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 import vipr.flow.index as index_module
-from vipr.flow import DisBackend, FlowCache, FlowNet2SBackend, FlowPreprocessing, flow_from_files, zone_features
+from vipr.flow import DisBackend, FlowCache, FlowPreprocessing, RaftBackend, flow_from_files, zone_features
 from vipr.flow.index import ImageDigestIndex
 from vipr.io import atomic_save_npy
 
@@ -152,13 +152,14 @@ def test_key_changes_with_backend_weights_parameters_preprocessing_and_zones(tmp
         return FlowCache(tmp_path / "cache", **options).pair_key(*stream[:2])
 
     torch.manual_seed(0)
-    flownet_a = FlowNet2SBackend(random_weights=True)
+    raft_a = RaftBackend("small", random_weights=True)
     torch.manual_seed(1)
-    flownet_b = FlowNet2SBackend(random_weights=True)
+    raft_b = RaftBackend("small", random_weights=True)
     keys = {
         "base": key(),
-        "backend": key(backend=flownet_a),
-        "weights": key(backend=flownet_b),
+        "backend": key(backend=raft_a),
+        "weights": key(backend=raft_b),
+        "backend setting": key(backend=RaftBackend("small", random_weights=True, num_flow_updates=4)),
         "backend parameter": key(backend=DisBackend("ultrafast", patch_size=12)),
         "preset": key(backend=DisBackend("fast")),
         "preprocessing": key(preprocessing=FlowPreprocessing(short_side=None, crop=48)),
@@ -171,18 +172,16 @@ def test_key_changes_with_backend_weights_parameters_preprocessing_and_zones(tmp
     assert key(store_flow=True) == keys["base"]  # storing the flow field is not part of the content
 
 
-def test_weights_file_identity_is_its_hash(tmp_path, stream):
-    from vipr.flow import FlowNet2S
-
+def test_weights_file_identity_is_its_hash(tmp_path):
     torch.manual_seed(0)
-    state = FlowNet2S().state_dict()
-    torch.save({"state_dict": state}, tmp_path / "a.pth.tar")
-    (tmp_path / "b.pth.tar").write_bytes((tmp_path / "a.pth.tar").read_bytes())
-    identity_a = FlowNet2SBackend(tmp_path / "a.pth.tar").identity()
-    assert identity_a == FlowNet2SBackend(tmp_path / "b.pth.tar").identity()  # same bytes, other path
-    state["predict_flow2.bias"] += 1.0
-    torch.save({"state_dict": state}, tmp_path / "a.pth.tar")
-    assert FlowNet2SBackend(tmp_path / "a.pth.tar").identity() != identity_a
+    state = RaftBackend("small", random_weights=True).network.state_dict()
+    torch.save(state, tmp_path / "a.pth")
+    (tmp_path / "b.pth").write_bytes((tmp_path / "a.pth").read_bytes())
+    identity_a = RaftBackend("small", tmp_path / "a.pth").identity()
+    assert identity_a == RaftBackend("small", tmp_path / "b.pth").identity()  # same bytes, other path
+    state["update_block.flow_head.conv2.bias"] += 1.0
+    torch.save(state, tmp_path / "a.pth")
+    assert RaftBackend("small", tmp_path / "a.pth").identity() != identity_a
 
 
 # -- bad entries ---------------------------------------------------------------------------

@@ -39,11 +39,12 @@ _PROPERTIES: dict[str, str] = {
 
 def to_grey_uint8(images: torch.Tensor) -> np.ndarray:
     """``(B, 3, H, W)`` RGB in [0, 255] (uint8 or float) → ``(B, H, W)`` uint8 grey, on the host."""
-    images = images.detach().cpu()
-    if images.dtype != torch.uint8:
-        images = images.float().clamp(0.0, 255.0).round().to(torch.uint8)
-    rgb = images.permute(0, 2, 3, 1).contiguous().numpy()
-    return np.stack([cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY) for frame in rgb])
+    # numpy, not torch, for the layout changes: torch's intra-op threads stall when the cores
+    # are oversubscribed (tens of ms per call), and DIS itself is single-threaded anyway.
+    rgb = images.detach().cpu().numpy().transpose(0, 2, 3, 1)
+    if rgb.dtype != np.uint8:
+        rgb = np.clip(np.rint(rgb.astype(np.float32)), 0, 255).astype(np.uint8)
+    return np.stack([cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2GRAY) for frame in rgb])
 
 
 class DisBackend(FlowBackend):
@@ -117,4 +118,4 @@ class DisBackend(FlowBackend):
         grey1, grey2 = to_grey_uint8(image1), to_grey_uint8(image2)
         # calc(I0, I1) gives the forward flow (H, W, 2): I0(y, x) ≈ I1(y + f[..., 1], x + f[..., 0]).
         flows = np.stack([dis.calc(first, second, None) for first, second in zip(grey1, grey2)])
-        return torch.from_numpy(flows).permute(0, 3, 1, 2).contiguous().to(image1.device)
+        return torch.from_numpy(np.ascontiguousarray(flows.transpose(0, 3, 1, 2))).to(image1.device)
