@@ -37,6 +37,9 @@ class Command:
 
     target: str
     summary: str
+    # The function takes the raw argument list (it parses a LightningCLI config itself)
+    # instead of typed keyword-only parameters.
+    raw_arguments: bool = False
 
     def function(self) -> Callable:
         module, name = self.target.split(":")
@@ -45,6 +48,8 @@ class Command:
 
 EXTRA_COMMANDS = {
     "synth": Command("vipr.synth:synth", "generate a synthetic warehouse dataset (7-Scenes layout)"),
+    "cache-flow": Command("vipr.flow.command:cache_flow", "fill the flow cache of a config ahead of training",
+                          raw_arguments=True),
 }
 
 
@@ -61,8 +66,10 @@ def run_extra_command(name: str, args: list[str]):
     """Parse ``args`` into the keyword-only parameters of the command's function and call it."""
     from jsonargparse import auto_cli
 
-    return auto_cli(EXTRA_COMMANDS[name].function(), args=args, prog=f"vipr {name}",
-                    parser_mode="omegaconf")
+    command = EXTRA_COMMANDS[name]
+    if command.raw_arguments:
+        return command.function()(args)
+    return auto_cli(command.function(), args=args, prog=f"vipr {name}", parser_mode="omegaconf")
 
 
 def lightning_cli_class():

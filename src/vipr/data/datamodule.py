@@ -10,7 +10,16 @@ A batch is a dict:
 * ``images``: ``(B, F, 3, crop, crop)`` float in [0, 1] after the hook (F = len(image_frames));
 * ``positions`` ``(B, 4, 3)`` and ``quaternions`` ``(B, 4, 4)``: the window's poses, float32,
   camera-to-world, (w, x, y, z);
-* ``sequence``: B sequence names; ``start``: ``(B,)`` index of the window's first frame.
+* ``sequence``: B sequence names; ``start``: ``(B,)`` index of the window's first frame;
+* ``zones`` ``(B, 3, 512)`` with a ``flow`` section: the zone features of the pairs
+  (t-1,t), (t,t+1), (t+1,t+2), from the flow cache (paper §3.2, DESIGN.md §4).
+
+The flow cache is filled during the first epoch: a CPU backend (DIS) runs in the workers on the
+pairs the cache lacks; a network backend (FlowNet2-S, RAFT) fills it in :meth:`setup` on the
+trainer's device, in batches. Before that, :meth:`setup` makes sure the image index knows every
+frame's digest and persists it, so that from then on (the second epoch, a resumed run, another
+stage) a window's zone features come from ``os.stat`` and one ``np.load`` per pair: no image is
+opened or decoded.
 """
 
 from __future__ import annotations
@@ -28,15 +37,21 @@ from vipr.data.readers import Format, read_sequences
 from vipr.data.records import WINDOW_SIZE, Sequence, Window, make_windows
 from vipr.data.statistics import TrainingStatistics, load_or_compute_statistics
 from vipr.errors import ConfigError, DataError
+from vipr.flow.backend import FlowBackend
+from vipr.flow.cache import FlowCache
+from vipr.flow.settings import FlowSettings
 
 
 class WindowDataset(Dataset):
     """Windows with the images of ``image_frames`` (indices into the window) decoded."""
 
-    def __init__(self, windows: list[Window], image_frames: list[int], short_side: int | None):
+    def __init__(self, windows: list[Window], image_frames: list[int], short_side: int | None,
+                 flow_cache: FlowCache | None = None, flow_backend: FlowBackend | None = None):
         self.windows = windows
         self.image_frames = image_frames
         self.short_side = short_side
+        self.flow_cache = flow_cache
+        self.flow_backend = flow_backend
 
     def __len__(self) -> int:
         return len(self.windows)
@@ -51,7 +66,14 @@ class WindowDataset(Dataset):
         }
         if self.image_frames:
             item["images"] = torch.stack([load_rgb(window.images[i], self.short_side) for i in self.image_frames])
+        if self.flow_cache is not None:
+            item["zones"] = self.flow_cache.zone_features_from_files(window_pairs(window), self.flow_backend)
         return item
+
+
+def window_pairs(window: Window) -> list[tuple[Path, Path]]:
+    """The consecutive frame pairs of a window: (t-1, t), (t, t+1), (t+1, t+2)."""
+    return list(zip(window.images[:-1], window.images[1:]))
 
 
 def split_holdout(sequences: list[Sequence], fraction: float) -> tuple[list[Sequence], list[Sequence]]:
@@ -92,7 +114,8 @@ class PoseDataModule(LightningDataModule):
         augment: random resized crops and colour jitter during training (else centre crops).
         crop_scale: area range of the random crops.
         color_jitter: strength of brightness, contrast and saturation jitter.
-        cache_dir: where statistics (and later flow) are cached; default ``<root>/.vipr-cache``.
+        cache_dir: where statistics and flow are cached; default ``<root>/.vipr-cache``.
+        flow: the flow section (backend, weights, preprocessing); None for stages without flow.
     """
 
     def __init__(
@@ -112,6 +135,7 @@ class PoseDataModule(LightningDataModule):
         crop_scale: tuple[float, float] = (0.6, 1.0),
         color_jitter: float = 0.3,
         cache_dir: str | None = None,
+        flow: FlowSettings | None = None,
     ):
         super().__init__()
         if any(not 0 <= index < WINDOW_SIZE for index in image_frames):
@@ -139,6 +163,9 @@ class PoseDataModule(LightningDataModule):
         )
         self.statistics: TrainingStatistics | None = None
         self.sequences: dict[str, list[Sequence]] = {}
+        self.flow = flow
+        self.flow_backend: FlowBackend | None = None
+        self.flow_cache: FlowCache | None = None
 
     # -- reading ---------------------------------------------------------------------------
     def _read(self, split: Literal["train", "test"]) -> list[Sequence]:
@@ -156,14 +183,57 @@ class PoseDataModule(LightningDataModule):
             else:
                 validation = []
             self.sequences["train"], self.sequences["validation"] = train, validation
-            if self.statistics is None:
+            if self.statistics is None and self.image_frames:
                 self.statistics = self._statistics(train)
+            self._prepare_flow(["train", "validation"])
         if stage in ("test", "predict") and "test" not in self.sequences:
             self.sequences["test"] = self._read("test")
-            if self.statistics is None:
+            if self.statistics is None and self.image_frames:
                 # Test runs normally take statistics from the checkpoint (model buffers); these
                 # are for models that have none.
                 self.statistics = self._statistics(self._read("train"))
+            self._prepare_flow(["test"])
+
+    def _prepare_flow(self, splits: list[str]) -> None:
+        """Index every frame's digest (and, for network backends, fill the cache) before any worker starts."""
+        if self.flow is None:
+            return
+        if self.flow_cache is None:
+            self.cache_dir.mkdir(parents=True, exist_ok=True)
+            self.flow_backend = self.flow.build_backend()
+            self.flow_cache = self.flow.build_cache(self.cache_dir / "flow", self.flow_backend)
+        sequences = [sequence for split in splits for sequence in self.sequences.get(split, [])]
+        for sequence in sequences:
+            for path in sequence.images:
+                self.flow_cache.index.digest(path)
+        self.flow_cache.flush()
+        if self.flow_backend.device_policy == "input":
+            self.fill_flow_cache(splits, device=self._device())
+
+    def _device(self) -> torch.device:
+        trainer = self.trainer
+        return trainer.strategy.root_device if trainer is not None else torch.device("cpu")
+
+    def flow_pairs(self, splits: list[str]) -> list[tuple[Path, Path]]:
+        """Every consecutive frame pair of the splits' sequences, each once."""
+        pairs = {}
+        for split in splits:
+            for sequence in self.sequences.get(split, []):
+                for pair in zip(sequence.images[:-1], sequence.images[1:]):
+                    pairs[pair] = None
+        return list(pairs)
+
+    def fill_flow_cache(self, splits: list[str], device: torch.device | str = "cpu", progress: bool = True) -> dict:
+        """Compute every missing pair of ``splits`` (``vipr cache-flow``); returns the cache counters."""
+        from tqdm import tqdm
+
+        pairs = self.flow_pairs(splits)
+        with tqdm(total=len(pairs), desc="flow cache", unit="pair", disable=not progress) as bar:
+            def advance(done: int) -> None:
+                bar.update(done - bar.n)
+
+            return self.flow_cache.fill(pairs, self.flow_backend, batch_size=self.flow.batch_size, device=device,
+                                        progress=advance)
 
     def _statistics(self, sequences: list[Sequence]) -> TrainingStatistics:
         try:
@@ -179,7 +249,8 @@ class PoseDataModule(LightningDataModule):
         return make_windows(self.sequences.get(split, []), WINDOW_SIZE, stride)
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
-        dataset = WindowDataset(self.windows(split), self.image_frames, self.short_side)
+        dataset = WindowDataset(self.windows(split), self.image_frames, self.short_side, self.flow_cache,
+                                self.flow_backend)
         return DataLoader(
             dataset,
             batch_size=self.batch_size,

@@ -1,0 +1,58 @@
+"""The ``data.flow`` section of a config: which flow backend, its weights, and how frames are prepared.
+
+Example (YAML)::
+
+    data:
+      init_args:
+        flow:
+          backend: dis            # dis | flownet2s | raft_small | raft_large; null: the default rule
+          weights: null           # local file for the networks (FlowNet2-S_checkpoint.pth.tar, RAFT)
+          options: {preset: medium}
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from vipr.flow.backend import FlowBackend
+from vipr.flow.cache import FlowCache
+from vipr.flow.factory import build_flow_backend
+from vipr.flow.preprocessing import FlowPreprocessing
+
+
+@dataclass
+class FlowSettings:
+    """Flow for the RPR (paper §3.2; DESIGN.md §4).
+
+    Attributes:
+        backend: ``dis``, ``flownet2s``, ``raft_small``, ``raft_large``; None: ``flownet2s`` when
+            ``weights`` is given, else ``dis``.
+        weights: local weights file of a network backend; never downloaded.
+        options: backend options (e.g. ``preset: fast`` for DIS, ``num_flow_updates: 6`` for RAFT).
+        short_side: frames are resized so that their shorter side has this length before the
+            flow; None keeps the stored size.
+        crop: side of the centre crop the flow is computed on (the paper: 224, the APR's crop);
+            None uses the whole frame.
+        units: zone features in ``pixels`` (the paper's fixed-size crops) or as a ``fraction`` of
+            the image width and height (for mixing image sizes).
+        store_flow: also cache the full flow fields (float16), for the E2E variant and for looking.
+        batch_size: pairs per backend call when a network backend fills the cache.
+    """
+
+    backend: Literal["dis", "flownet2s", "raft_small", "raft_large"] | None = None
+    weights: str | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+    short_side: int | None = None
+    crop: int | None = None
+    units: Literal["pixels", "fraction"] = "pixels"
+    store_flow: bool = False
+    batch_size: int = 16
+
+    def build_backend(self) -> FlowBackend:
+        return build_flow_backend(self.backend, self.weights, **self.options)
+
+    def build_cache(self, root: Path, backend: FlowBackend) -> FlowCache:
+        return FlowCache(root, backend=backend, preprocessing=FlowPreprocessing(self.short_side, self.crop),
+                         units=self.units, store_flow=self.store_flow)

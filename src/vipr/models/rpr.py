@@ -1,0 +1,170 @@
+"""RPR stage (paper §3.2): the LightningModule that trains :class:`RelativePoseNet` on zone features.
+
+Targets are the relative poses of the window's three pairs, each in the first camera's frame
+(DESIGN.md §2): ``Δp = R_nᵀ (p_{n+1} − p_n)``, ``Δq = q_n⁻¹ ⊗ q_{n+1}``. The loss is
+``α₂‖Δp̂ − Δp‖₂ + β₂‖Δq̂ − Δq/‖Δq‖‖₂`` (paper eq. 4); β₂ is the weight users grid-search.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+
+import torch
+from lightning.pytorch import LightningModule
+
+from vipr.geometry import median_summary, orientation_error_deg, pose_loss, relative_pose
+from vipr.io import atomic_write_json, atomic_write_text
+from vipr.nets.rpr import RelativePoseNet
+
+STAGE = "rpr"
+AXES = ("x", "y", "z")
+
+
+def window_relative_poses(positions: torch.Tensor, quaternions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Relative poses of consecutive frames: ``(B, 4, 3), (B, 4, 4)`` → ``Δp (B, 3, 3)``, ``Δq (B, 3, 4)``."""
+    return relative_pose(positions[:, :-1], quaternions[:, :-1], positions[:, 1:], quaternions[:, 1:])
+
+
+class RelativeEvaluation:
+    """Per-pair relative pose errors: per-axis and Euclidean displacement (m), rotation (deg)."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.sequences: list[str] = []
+        self.frames: list[torch.Tensor] = []
+        self.predicted: list[torch.Tensor] = []
+        self.truth: list[torch.Tensor] = []
+
+    def __len__(self) -> int:
+        return len(self.sequences)
+
+    def update(self, sequences: list[str], frames: torch.Tensor, dp_hat, dq_hat, dp, dq) -> None:
+        """B pairs (frame n → n+1 of each sequence): ``(B,)`` names and n, ``(B, 3)``/``(B, 4)`` poses."""
+        self.sequences.extend(sequences)
+        self.frames.append(frames.detach().cpu().long())
+        self.predicted.append(torch.cat([dp_hat, dq_hat], -1).detach().double().cpu())
+        self.truth.append(torch.cat([dp, dq], -1).detach().double().cpu())
+
+    def summary(self) -> dict:
+        predicted, truth = torch.cat(self.predicted), torch.cat(self.truth)
+        axis_errors = (predicted[:, :3] - truth[:, :3]).abs()
+        displacement = axis_errors.norm(dim=-1)
+        rotation = orientation_error_deg(predicted[:, 3:], truth[:, 3:])
+        summary = median_summary(displacement, rotation, self.sequences)
+        result = {
+            # The relative stage's errors are per pair, not per absolute pose: renamed so that
+            # nobody reads them as absolute localisation errors.
+            "displacement_median_m": summary["position_median_m"],
+            "rotation_median_deg": summary["orientation_median_deg"],
+            "displacement_axis_median_m": {axis: float(torch.quantile(axis_errors[:, i], 0.5))
+                                           for i, axis in enumerate(AXES)},
+            "displacement_true_median_m": float(torch.quantile(truth[:, :3].norm(dim=-1), 0.5)),
+            "pairs": summary["frames"],
+            "sequences": {
+                name: {"displacement_median_m": values["position_median_m"],
+                       "rotation_median_deg": values["orientation_median_deg"], "pairs": values["frames"]}
+                for name, values in summary["sequences"].items()
+            },
+        }
+        return result
+
+    def predictions_csv(self) -> str:
+        """``sequence,frame,dx,dy,dz,dqw,dqx,dqy,dqz`` (the pair frame → frame+1, in frame's camera axes)."""
+        frames = torch.cat(self.frames).tolist()
+        rows = sorted(zip(self.sequences, frames, torch.cat(self.predicted).tolist()), key=lambda r: (r[0], r[1]))
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(("sequence", "frame", "dx", "dy", "dz", "dqw", "dqx", "dqy", "dqz"))
+        for sequence, frame, pose in rows:
+            writer.writerow([sequence, frame, *(f"{value:.6f}" for value in pose)])
+        return buffer.getvalue()
+
+
+class RPRModule(LightningModule):
+    """Relative pose regression from the zone features of a window's three frame pairs.
+
+    Args:
+        hidden, layers, fc_hidden, dropout: :class:`RelativePoseNet`'s widths (paper: 3 LSTMs, 2 FC).
+        alpha, beta: α₂, β₂ of the loss (paper: α₂ = 1; β₂ grid-searched).
+        input_scale: zone features (pixels) are multiplied by this before the LSTMs, to bring
+            them near unit range.
+        learning_rate, weight_decay: Adam's.
+    """
+
+    def __init__(
+        self,
+        hidden: int = 64,
+        layers: int = 3,
+        fc_hidden: int = 16,
+        dropout: float = 0.0,
+        alpha: float = 1.0,
+        beta: float = 10.0,
+        input_scale: float = 0.1,
+        learning_rate: float = 1e-3,
+        weight_decay: float = 0.0,
+    ):
+        super().__init__()
+        self.save_hyperparameters()
+        self.network = RelativePoseNet(hidden=hidden, layers=layers, fc_hidden=fc_hidden, dropout=dropout)
+        self.evaluation = RelativeEvaluation()
+
+    def forward(self, zones: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, 3, 512)`` zone features → ``Δp (B, 3, 3)`` metres, ``Δq (B, 3, 4)``."""
+        return self.network(zones * self.hparams.input_scale)
+
+    def _step(self, batch: dict):
+        dp_hat, dq_hat = self(batch["zones"])
+        dp, dq = window_relative_poses(batch["positions"], batch["quaternions"])
+        loss = pose_loss(dp_hat, dq_hat, dp, dq, alpha=self.hparams.alpha, beta=self.hparams.beta) * dp.shape[1]
+        return loss, dp_hat, dq_hat, dp, dq
+
+    def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
+        loss, dp_hat, _, dp, _ = self._step(batch)
+        size = len(batch["sequence"])
+        self.log("train/loss", loss, prog_bar=True, batch_size=size)
+        self.log("train/displacement_error_m", (dp_hat - dp).norm(dim=-1).mean(), batch_size=size)
+        return loss
+
+    def _evaluate(self, batch: dict, prefix: str) -> None:
+        loss, dp_hat, dq_hat, dp, dq = self._step(batch)
+        self.log(f"{prefix}/loss", loss, batch_size=len(batch["sequence"]))
+        # Each window's middle pair (t, t+1) once, so that every pair of a sequence counts once.
+        self.evaluation.update(batch["sequence"], batch["start"] + 1, dp_hat[:, 1], dq_hat[:, 1], dp[:, 1], dq[:, 1])
+
+    def on_validation_epoch_start(self) -> None:
+        self.evaluation.reset()
+
+    def validation_step(self, batch: dict, batch_index: int) -> None:
+        self._evaluate(batch, "val")
+
+    def on_validation_epoch_end(self) -> None:
+        if len(self.evaluation):
+            summary = self.evaluation.summary()
+            self.log("val/displacement_median_m", summary["displacement_median_m"], prog_bar=True)
+            self.log("val/rotation_median_deg", summary["rotation_median_deg"], prog_bar=True)
+
+    def on_test_epoch_start(self) -> None:
+        self.evaluation.reset()
+
+    def test_step(self, batch: dict, batch_index: int) -> None:
+        self._evaluate(batch, "test")
+
+    def on_test_epoch_end(self) -> None:
+        summary = {**self.evaluation.summary(), "split": "test", "stage": STAGE, "method": "rpr"}
+        root = self.trainer.default_root_dir
+        atomic_write_text(f"{root}/predictions/test.csv", self.evaluation.predictions_csv())
+        atomic_write_json(f"{root}/metrics.json", summary)
+        self.log("test/displacement_median_m", summary["displacement_median_m"])
+        self.log("test/rotation_median_deg", summary["rotation_median_deg"])
+        for axis, value in summary["displacement_axis_median_m"].items():
+            self.log(f"test/displacement_{axis}_median_m", value)
+
+    def configure_optimizers(self):
+        return torch.optim.Adam(self.parameters(), lr=self.hparams.learning_rate,
+                                weight_decay=self.hparams.weight_decay)
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["vipr_stage"] = STAGE

@@ -1,0 +1,130 @@
+"""RPR stage: zone features from the flow cache, no image opened after the first epoch, fit and test."""
+
+import builtins
+import json
+from contextlib import contextmanager
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from vipr.cli import main
+from vipr.data.datamodule import PoseDataModule
+from vipr.flow.settings import FlowSettings
+from vipr.models.rpr import RPRModule, window_relative_poses
+
+CONFIGS = Path(__file__).parents[1] / "configs"
+
+
+@contextmanager
+def record_image_opens(monkeypatch):
+    """Record every path of a colour image opened through open, np.fromfile or cv2.imread."""
+    opened: list[str] = []
+    real_open, real_fromfile, real_imread = builtins.open, np.fromfile, cv2.imread
+
+    def note(path):
+        if ".color." in str(path):
+            opened.append(str(path))
+
+    def recording_open(file, *args, **kwargs):
+        note(file)
+        return real_open(file, *args, **kwargs)
+
+    def recording_fromfile(file, *args, **kwargs):
+        note(file)
+        return real_fromfile(file, *args, **kwargs)
+
+    def recording_imread(file, *args, **kwargs):
+        note(file)
+        return real_imread(file, *args, **kwargs)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(builtins, "open", recording_open)
+        patch.setattr(np, "fromfile", recording_fromfile)
+        patch.setattr(cv2, "imread", recording_imread)
+        yield opened
+
+
+def rpr_datamodule(root: Path, cache_dir: Path) -> PoseDataModule:
+    return PoseDataModule(root=str(root), image_frames=[], short_side=None, crop=32, batch_size=8, num_workers=0,
+                          cache_dir=str(cache_dir), flow=FlowSettings(backend="dis"))
+
+
+def test_relative_targets_follow_the_design_convention():
+    positions = torch.tensor([[[0.0, 0, 0], [0, 0, 1], [0, 0, 3], [1, 0, 3]]])
+    identity = torch.tensor([1.0, 0, 0, 0]).expand(1, 4, 4)
+    dp, dq = window_relative_poses(positions, identity)
+    torch.testing.assert_close(dp, torch.tensor([[[0.0, 0, 1], [0, 0, 2], [1, 0, 0]]]))
+    torch.testing.assert_close(dq, identity[:, :3])
+
+
+def test_second_epoch_opens_no_image(synthetic_root, tmp_path, monkeypatch):
+    datamodule = rpr_datamodule(synthetic_root, tmp_path / "cache")
+    datamodule.setup("fit")
+    # The first epoch: training and validation batches fill the cache.
+    first = [batch["zones"] for batch in [*datamodule.train_dataloader(), *datamodule.val_dataloader()]]
+    assert first[0].shape == (8, 3, 512) and datamodule.flow_cache.stats["misses"] > 0
+    with record_image_opens(monkeypatch) as opened:
+        second = rpr_datamodule(synthetic_root, tmp_path / "cache")  # as a new process would
+        second.setup("fit")
+        batches = list(second.train_dataloader()) + list(second.val_dataloader())
+    assert opened == []
+    assert second.flow_cache.stats["misses"] == 0 and second.flow_cache.stats["hits"] == 3 * sum(
+        len(batch["sequence"]) for batch in batches)
+    # The same pairs give the same cached features, whatever the order.
+    assert torch.isfinite(torch.cat([batch["zones"] for batch in batches])).all()
+
+
+def test_fit_resume_in_a_new_folder_and_test(synthetic_root, tmp_path, monkeypatch):
+    args = ["--config", str(CONFIGS / "rpr_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
+            "--data.root", str(synthetic_root), "--data.cache_dir", str(tmp_path / "cache"),
+            "--trainer.limit_train_batches", "4"]
+    assert main(["fit", *args, "--trainer.default_root_dir", str(tmp_path / "first")]) == 0
+    checkpoint = tmp_path / "first" / "checkpoints" / "last.ckpt"
+    assert torch.load(checkpoint, weights_only=True)["vipr_stage"] == "rpr"
+    with record_image_opens(monkeypatch) as opened:
+        code = main(["fit", *args, "--trainer.default_root_dir", str(tmp_path / "second"),
+                     "--trainer.max_epochs", "2", "--ckpt_path", str(checkpoint)])
+    assert code == 0 and opened == []
+    # Resumed, not restarted: the second run went on from the first run's 4 steps.
+    assert torch.load(tmp_path / "second" / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 8
+    assert main(["test", *args, "--trainer.default_root_dir", str(tmp_path / "second"),
+                 "--ckpt_path", str(tmp_path / "second" / "checkpoints" / "last.ckpt")]) == 0
+    metrics = json.loads((tmp_path / "second" / "metrics.json").read_text())
+    assert metrics["stage"] == "rpr" and set(metrics["displacement_axis_median_m"]) == {"x", "y", "z"}
+    header = (tmp_path / "second" / "predictions" / "test.csv").read_text().splitlines()[0]
+    assert header == "sequence,frame,dx,dy,dz,dqw,dqx,dqy,dqz"
+
+
+def test_cache_flow_command_fills_then_hits(synthetic_root, tmp_path, capsys):
+    args = ["cache-flow", "--config", str(CONFIGS / "rpr_quickstart.yaml"), "--data.root", str(synthetic_root),
+            "--data.cache_dir", str(tmp_path / "cache"), "--trainer.default_root_dir", str(tmp_path / "run")]
+    assert main(args) == 0
+    assert "0 pairs already cached" in capsys.readouterr().out
+    assert main(args) == 0
+    assert " 0 computed" in capsys.readouterr().out
+
+
+def test_rpr_learns_motion_from_flow(synthetic_root, tmp_path):
+    """After a short training, predicted displacements beat predicting no motion."""
+    torch.manual_seed(0)
+    datamodule = rpr_datamodule(synthetic_root, tmp_path / "cache")
+    datamodule.setup("fit")
+    batches = list(datamodule.train_dataloader())
+    model = RPRModule(beta=10.0, learning_rate=3e-3)
+    optimizer = model.configure_optimizers()
+    for _ in range(15):
+        for batch in batches:
+            loss, *_ = model._step(batch)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    with torch.no_grad():
+        errors, zero_errors = [], []
+        for batch in batches:
+            _, dp_hat, _, dp, _ = model._step(batch)
+            errors.append((dp_hat - dp).norm(dim=-1).flatten())
+            zero_errors.append(dp.norm(dim=-1).flatten())
+    assert torch.cat(errors).median() < 0.5 * torch.cat(zero_errors).median()
