@@ -139,13 +139,14 @@ _APPARATUS_VARIED = dataclasses.replace(
     yaw_wobble_deg=10.0,
 )
 
-# Scenario #3: a forklift, 0-1.5 m/s (SD about 0.5), stops, sharp turns, some pitch and roll.
+# Scenario #3: a forklift, 0-1.5 m/s (SD about 0.4), stops, sharp turns, some pitch and roll; at
+# 8 Hz consecutive frames are at most 19 cm apart.
 _FORKLIFT = Motion(
-    frame_rate_hz=10.0,
+    frame_rate_hz=8.0,
     speed_m_s=1.1,
     speed_variation_m_s=0.3,
     max_speed_m_s=1.5,
-    stop_probability=0.25,
+    stop_probability=0.2,
     stop_duration_s=1.5,
     corner_radius_m=1.0,
     lateral_acceleration_m_s2=0.8,
@@ -203,11 +204,11 @@ PRESETS: dict[str, Preset] = {
         rig=Rig(height_m=1.7, yaw_offsets_deg=(0.0, 120.0, -120.0), horizontal_fov_deg=110.0, mount_radius_m=0.1),
         runs=(
             Run("train-zigzag", "train", "zigzag-horizontal", _APPARATUS_VARIED, effects=_SENSOR),
-            Run("test-diagonal", "test", "diagonal", _APPARATUS_VARIED, frames=350,
+            Run("test-diagonal", "test", "diagonal", _APPARATUS_VARIED, frames=300,
                 effects=dataclasses.replace(_TEST_LIGHT, volatile=True)),
         ),
-        width=192,
-        height=112,
+        width=160,
+        height=96,
     ),
     "industry3": Preset(
         name="industry3",
@@ -216,13 +217,16 @@ PRESETS: dict[str, Preset] = {
         rig=Rig(height_m=2.26, yaw_offsets_deg=(0.0, 90.0, 180.0, -90.0), horizontal_fov_deg=110.0,
                 mount_radius_m=0.3),
         runs=(
-            Run("train-forklift", "train", "forklift", _FORKLIFT, frames=800,
-                effects=Effects(exposure_s=0.03, noise_sigma=1.0)),
-            Run("test-forklift", "test", "forklift", _FORKLIFT, frames=300,
-                effects=dataclasses.replace(_TEST_LIGHT, exposure_s=0.03, volatile=True)),
+            # Two training drives from different corners cover (nearly) every aisle of the lattice.
+            Run("train-forklift-1", "train", "forklift", _FORKLIFT, frames=400,
+                effects=Effects(exposure_s=0.03, blur_samples=4, noise_sigma=1.0)),
+            Run("train-forklift-2", "train", "forklift", _FORKLIFT, frames=400,
+                effects=Effects(exposure_s=0.03, blur_samples=4, noise_sigma=1.0)),
+            Run("test-forklift", "test", "forklift", _FORKLIFT, frames=250,
+                effects=dataclasses.replace(_TEST_LIGHT, exposure_s=0.03, blur_samples=4, volatile=True)),
         ),
-        width=192,
-        height=112,
+        width=160,
+        height=96,
     ),
     "sevenscenes": Preset(
         name="sevenscenes",
