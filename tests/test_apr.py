@@ -133,10 +133,10 @@ def test_fit_then_test_writes_the_stage_artifacts(tiny_scenes, tmp_path):
     assert bool(model.has_statistics)  # normalisation travels with the weights
 
 
-def test_apr_learns_a_small_batch(tiny_scenes):
-    """A few optimiser steps on one batch cut the loss: the wiring can learn at all."""
+def test_apr_learns_a_small_batch(synthetic_root):
+    """A few optimiser steps on one batch of synthetic frames cut the loss: the wiring can learn."""
     torch.manual_seed(0)
-    datamodule = PoseDataModule(root=str(tiny_scenes), short_side=48, crop=32, batch_size=8, num_workers=0,
+    datamodule = PoseDataModule(root=str(synthetic_root), short_side=48, crop=48, batch_size=8, num_workers=0,
                                 augment=False)
     datamodule.setup("fit")
     model = APRModule(head_width=64, dropout=0.0, learning_rate=1e-3)
