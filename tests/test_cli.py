@@ -88,3 +88,22 @@ def test_console_script_help():
     result = run_vipr("--help")
     assert result.returncode == 0
     assert "synth" in result.stdout and "fit" in result.stdout
+
+
+def test_synth_command_errors_exit_2(tmp_path):
+    result = run_vipr("synth", "--preset", "nope", "--out", tmp_path / "out")
+    assert result.returncode == 2
+    assert result.stderr.strip() == ("vipr: error: unknown preset 'nope'; choose one of: quickstart, industry2, "
+                                     "industry3, sevenscenes")
+    assert not (tmp_path / "out").exists()
+
+
+def test_synthetic_data_loads_with_the_seven_scenes_reader(synthetic_root):
+    from vipr.data import make_windows, read_sequences
+
+    train = read_sequences(synthetic_root, "7scenes", "train")
+    test = read_sequences(synthetic_root, "7scenes", "test")
+    assert len(train) == 2 and len(test) == 1
+    assert all(sequence.intrinsics is not None and sequence.intrinsics.width == 64 for sequence in train + test)
+    assert {sequence.metadata["split"] for sequence in train} == {"train"}
+    assert len(make_windows(test)) == len(test[0]) - 3
