@@ -52,10 +52,39 @@ def apr_batch(batch_size: int, crop: int, device: str) -> dict:
     }
 
 
+def rpr_cache_epochs(root: Path) -> dict:
+    """Time two passes of the RPR training loader over ``root`` with an empty flow cache: the
+    first computes flow (DIS, medium) and fills the cache, the second only reads it."""
+    import tempfile
+
+    from vipr.data.datamodule import PoseDataModule
+    from vipr.flow.settings import FlowSettings
+
+    with tempfile.TemporaryDirectory() as cache_dir:
+        datamodule = PoseDataModule(root=str(root), image_frames=[], short_side=None, crop=64, batch_size=32,
+                                    num_workers=2, cache_dir=cache_dir, flow=FlowSettings(backend="dis"))
+        start = time.perf_counter()
+        datamodule.setup("fit")
+        setup_seconds = time.perf_counter() - start
+        loader = datamodule.train_dataloader()
+        epochs = []
+        for _ in range(2):
+            start = time.perf_counter()
+            windows = sum(len(batch["sequence"]) for batch in loader)
+            epochs.append(time.perf_counter() - start)
+    print(f"RPR loader over {root} ({windows} windows, 2 workers): setup (index) {setup_seconds:.2f} s, "
+          f"epoch 1 (DIS + cache fill) {epochs[0]:.2f} s, epoch 2 (cache only) {epochs[1]:.2f} s, "
+          f"ratio {epochs[0] / epochs[1]:.1f}")
+    return {"rpr_setup_s": setup_seconds, "rpr_epoch1_s": epochs[0], "rpr_epoch2_s": epochs[1],
+            "cache_speedup": epochs[0] / epochs[1], "rpr_windows": windows}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--data", type=Path, default=None,
+                        help="a dataset (e.g. data/quickstart) for the RPR epoch-1 vs epoch-2 cache timing")
     args = parser.parse_args()
     repeats = 3 if args.quick else 6
     results = {"machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
@@ -80,6 +109,9 @@ def main() -> None:
     seconds = time_steps(apr_step(model, optimizer, batch), 3, repeats * 5)
     results["rpr_train_samples_per_s"] = batch_size / seconds
     print(f"RPR train from zone features, batch {batch_size}: {batch_size / seconds:.0f} samples/s")
+
+    if args.data is not None:
+        results.update(rpr_cache_epochs(args.data))
 
     out = Path(__file__).parent / "results" / "throughput.json"
     out.parent.mkdir(exist_ok=True)

@@ -16,11 +16,10 @@ import torch
 from vipr.geometry import median_summary, orientation_error_deg, position_error, quaternion_hemisphere, quaternion_normalize
 from vipr.io import atomic_write_json, atomic_write_text
 
-PREDICTION_COLUMNS = ("sequence", "frame", "x", "y", "z", "qw", "qx", "qy", "qz")
-
-
 class PoseEvaluation:
     """Accumulates predicted and true poses of frames, then summarises them as medians."""
+
+    columns = ("sequence", "frame", "x", "y", "z", "qw", "qx", "qy", "qz")
 
     def __init__(self) -> None:
         self.reset()
@@ -55,13 +54,13 @@ class PoseEvaluation:
         return median_summary(position, orientation, self.sequences)
 
     def predictions_csv(self) -> str:
-        """``sequence,frame,x,y,z,qw,qx,qy,qz`` rows, sorted by sequence and frame."""
+        """:attr:`columns` rows (``sequence,frame,x,y,z,qw,qx,qy,qz``), sorted by sequence and frame."""
         frames = torch.cat(self.frames).tolist()
         predicted = torch.cat(self.predicted).tolist()
         rows = sorted(zip(self.sequences, frames, predicted), key=lambda row: (row[0], row[1]))
         buffer = io.StringIO()
         writer = csv.writer(buffer, lineterminator="\n")
-        writer.writerow(PREDICTION_COLUMNS)
+        writer.writerow(self.columns)
         for sequence, frame, pose in rows:
             writer.writerow([sequence, frame, *(f"{value:.6f}" for value in pose)])
         return buffer.getvalue()

@@ -10,12 +10,12 @@ from __future__ import annotations
 from typing import Literal
 
 import torch
-from lightning.pytorch import LightningModule
 
 from vipr.data.statistics import TrainingStatistics
 from vipr.errors import ConfigError
 from vipr.evaluation import PoseEvaluation
 from vipr.geometry import pose_loss, position_error
+from vipr.models.stage import StageModule
 from vipr.nets.apr import AbsolutePoseNet
 
 STAGE = "apr"
@@ -23,7 +23,7 @@ STAGE = "apr"
 CENTRE = 1
 
 
-class APRModule(LightningModule):
+class APRModule(StageModule):
     """Absolute pose regression on frames t-1, t, t+1 (or t alone for PoseNet).
 
     Args:
@@ -39,6 +39,8 @@ class APRModule(LightningModule):
         backbone_learning_rate: Adam learning rate of the GoogLeNet encoder; None for
             ``learning_rate`` (a smaller one suits ImageNet weights).
     """
+
+    stage = STAGE
 
     def __init__(
         self,
@@ -121,23 +123,11 @@ class APRModule(LightningModule):
         t = self.window_frames.index(CENTRE)
         self.evaluation.update(batch["sequence"], batch["start"] + CENTRE, p_hat[:, t], q_hat[:, t], p[:, t], q[:, t])
 
-    def on_validation_epoch_start(self) -> None:
-        self.evaluation.reset()
-
-    def validation_step(self, batch: dict, batch_index: int) -> None:
-        self._evaluate(batch, "val")
-
     def on_validation_epoch_end(self) -> None:
         if len(self.evaluation):
             summary = self.evaluation.summary()
             self.log("val/position_median_m", summary["position_median_m"], prog_bar=True)
             self.log("val/orientation_median_deg", summary["orientation_median_deg"], prog_bar=True)
-
-    def on_test_epoch_start(self) -> None:
-        self.evaluation.reset()
-
-    def test_step(self, batch: dict, batch_index: int) -> None:
-        self._evaluate(batch, "test")
 
     def on_test_epoch_end(self) -> None:
         metrics = self.evaluation.write(self.trainer.default_root_dir, "test",
@@ -161,6 +151,3 @@ class APRModule(LightningModule):
             [{"params": backbone, "lr": backbone_lr}, {"params": rest, "lr": self.hparams.learning_rate}],
             weight_decay=self.hparams.weight_decay,
         )
-
-    def on_save_checkpoint(self, checkpoint: dict) -> None:
-        checkpoint["vipr_stage"] = STAGE

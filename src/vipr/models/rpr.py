@@ -7,14 +7,11 @@ Targets are the relative poses of the window's three pairs, each in the first ca
 
 from __future__ import annotations
 
-import csv
-import io
-
 import torch
-from lightning.pytorch import LightningModule
 
+from vipr.evaluation import PoseEvaluation
 from vipr.geometry import median_summary, orientation_error_deg, pose_loss, relative_pose
-from vipr.io import atomic_write_json, atomic_write_text
+from vipr.models.stage import StageModule
 from vipr.nets.rpr import RelativePoseNet
 
 STAGE = "rpr"
@@ -26,27 +23,14 @@ def window_relative_poses(positions: torch.Tensor, quaternions: torch.Tensor) ->
     return relative_pose(positions[:, :-1], quaternions[:, :-1], positions[:, 1:], quaternions[:, 1:])
 
 
-class RelativeEvaluation:
-    """Per-pair relative pose errors: per-axis and Euclidean displacement (m), rotation (deg)."""
+class RelativeEvaluation(PoseEvaluation):
+    """Per-pair relative pose errors: per-axis and Euclidean displacement (m), rotation (deg).
 
-    def __init__(self) -> None:
-        self.reset()
+    Rows are pairs frame n → n+1: ``update`` takes n as the frame, Δp as the position and Δq as
+    the quaternion.
+    """
 
-    def reset(self) -> None:
-        self.sequences: list[str] = []
-        self.frames: list[torch.Tensor] = []
-        self.predicted: list[torch.Tensor] = []
-        self.truth: list[torch.Tensor] = []
-
-    def __len__(self) -> int:
-        return len(self.sequences)
-
-    def update(self, sequences: list[str], frames: torch.Tensor, dp_hat, dq_hat, dp, dq) -> None:
-        """B pairs (frame n → n+1 of each sequence): ``(B,)`` names and n, ``(B, 3)``/``(B, 4)`` poses."""
-        self.sequences.extend(sequences)
-        self.frames.append(frames.detach().cpu().long())
-        self.predicted.append(torch.cat([dp_hat, dq_hat], -1).detach().double().cpu())
-        self.truth.append(torch.cat([dp, dq], -1).detach().double().cpu())
+    columns = ("sequence", "frame", "dx", "dy", "dz", "dqw", "dqx", "dqy", "dqz")
 
     def summary(self) -> dict:
         predicted, truth = torch.cat(self.predicted), torch.cat(self.truth)
@@ -71,19 +55,8 @@ class RelativeEvaluation:
         }
         return result
 
-    def predictions_csv(self) -> str:
-        """``sequence,frame,dx,dy,dz,dqw,dqx,dqy,dqz`` (the pair frame → frame+1, in frame's camera axes)."""
-        frames = torch.cat(self.frames).tolist()
-        rows = sorted(zip(self.sequences, frames, torch.cat(self.predicted).tolist()), key=lambda r: (r[0], r[1]))
-        buffer = io.StringIO()
-        writer = csv.writer(buffer, lineterminator="\n")
-        writer.writerow(("sequence", "frame", "dx", "dy", "dz", "dqw", "dqx", "dqy", "dqz"))
-        for sequence, frame, pose in rows:
-            writer.writerow([sequence, frame, *(f"{value:.6f}" for value in pose)])
-        return buffer.getvalue()
 
-
-class RPRModule(LightningModule):
+class RPRModule(StageModule):
     """Relative pose regression from the zone features of a window's three frame pairs.
 
     Args:
@@ -93,6 +66,8 @@ class RPRModule(LightningModule):
             them near unit range.
         learning_rate, weight_decay: Adam's.
     """
+
+    stage = STAGE
 
     def __init__(
         self,
@@ -134,29 +109,14 @@ class RPRModule(LightningModule):
         # Each window's middle pair (t, t+1) once, so that every pair of a sequence counts once.
         self.evaluation.update(batch["sequence"], batch["start"] + 1, dp_hat[:, 1], dq_hat[:, 1], dp[:, 1], dq[:, 1])
 
-    def on_validation_epoch_start(self) -> None:
-        self.evaluation.reset()
-
-    def validation_step(self, batch: dict, batch_index: int) -> None:
-        self._evaluate(batch, "val")
-
     def on_validation_epoch_end(self) -> None:
         if len(self.evaluation):
             summary = self.evaluation.summary()
             self.log("val/displacement_median_m", summary["displacement_median_m"], prog_bar=True)
             self.log("val/rotation_median_deg", summary["rotation_median_deg"], prog_bar=True)
 
-    def on_test_epoch_start(self) -> None:
-        self.evaluation.reset()
-
-    def test_step(self, batch: dict, batch_index: int) -> None:
-        self._evaluate(batch, "test")
-
     def on_test_epoch_end(self) -> None:
-        summary = {**self.evaluation.summary(), "split": "test", "stage": STAGE, "method": "rpr"}
-        root = self.trainer.default_root_dir
-        atomic_write_text(f"{root}/predictions/test.csv", self.evaluation.predictions_csv())
-        atomic_write_json(f"{root}/metrics.json", summary)
+        summary = self.evaluation.write(self.trainer.default_root_dir, "test", {"stage": STAGE, "method": "rpr"})
         self.log("test/displacement_median_m", summary["displacement_median_m"])
         self.log("test/rotation_median_deg", summary["rotation_median_deg"])
         for axis, value in summary["displacement_axis_median_m"].items():
@@ -165,6 +125,3 @@ class RPRModule(LightningModule):
     def configure_optimizers(self):
         return torch.optim.Adam(self.parameters(), lr=self.hparams.learning_rate,
                                 weight_decay=self.hparams.weight_decay)
-
-    def on_save_checkpoint(self, checkpoint: dict) -> None:
-        checkpoint["vipr_stage"] = STAGE
