@@ -152,3 +152,27 @@ def test_apr_learns_a_small_batch(synthetic_root):
         optimizer.step()
         losses.append(float(loss))
     assert losses[-1] < 0.5 * losses[0]
+
+
+def test_batchnorm_recalibration_matches_batch_statistics(synthetic_root):
+    """After recalibration, eval mode reproduces what batch statistics give on the same batch."""
+    from types import SimpleNamespace
+
+    datamodule = PoseDataModule(root=str(synthetic_root), short_side=48, crop=48, batch_size=128, num_workers=0,
+                                augment=False)
+    datamodule.setup("fit")
+    model = APRModule(head_width=32, dropout=0.0, batchnorm_batches=1)
+    for module in model.modules():
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.fill_(100.0)  # stale statistics
+    model._trainer = SimpleNamespace(datamodule=datamodule)
+    batch = next(iter(datamodule.train_dataloader()))  # the only batch
+    images = datamodule.augmentation(batch["images"], train=False)
+    with torch.no_grad():
+        model.train()
+        p_batch, _ = model(images)
+        model.recalibrate_batchnorm()
+        model.eval()
+        p_eval, _ = model(images)
+    assert not model.training
+    torch.testing.assert_close(p_eval, p_batch, rtol=0.05, atol=0.05)

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Literal
 
 import torch
+from torch import nn
 
 from vipr.data.statistics import TrainingStatistics
 from vipr.errors import ConfigError
@@ -38,6 +39,8 @@ class APRModule(StageModule):
         learning_rate, weight_decay: Adam's.
         backbone_learning_rate: Adam learning rate of the GoogLeNet encoder; None for
             ``learning_rate`` (a smaller one suits ImageNet weights).
+        batchnorm_batches: training batches over which the encoder's batch-norm statistics are
+            re-estimated with the epoch's final weights before each validation (0: off).
     """
 
     stage = STAGE
@@ -55,6 +58,7 @@ class APRModule(StageModule):
         learning_rate: float = 1e-4,
         weight_decay: float = 0.0,
         backbone_learning_rate: float | None = None,
+        batchnorm_batches: int = 8,
     ):
         super().__init__()
         if frames not in (1, 3):
@@ -116,6 +120,42 @@ class APRModule(StageModule):
         self.log("train/loss", loss, prog_bar=True, batch_size=size)
         self.log("train/position_error_m", position_error(p_hat, p).mean(), batch_size=size)
         return loss
+
+    def recalibrate_batchnorm(self) -> None:
+        """Re-estimate the encoder's batch-norm running statistics on training batches.
+
+        Running averages lag behind weights that still change quickly (short schedules, a
+        network trained from scratch): on the quickstart data, evaluating with them gave 101°
+        median orientation error where batch statistics gave 25°. A cumulative average over
+        ``batchnorm_batches`` freshly augmented training batches, with the final weights, fixes
+        that (as torch.optim.swa_utils.update_bn does after weight averaging).
+        """
+        datamodule = getattr(self.trainer, "datamodule", None)
+        if self.hparams.batchnorm_batches <= 0 or datamodule is None:
+            return
+        norms = [module for module in self.network.encoder.modules() if isinstance(module, nn.modules.batchnorm._BatchNorm)]
+        momenta = [norm.momentum for norm in norms]
+        for norm in norms:
+            norm.reset_running_stats()
+            norm.momentum = None  # cumulative average
+        was_training = self.training
+        self.train()
+        # The validation loop runs in inference mode; buffers updated there could not be updated
+        # in place by training afterwards.
+        with torch.inference_mode(False), torch.no_grad():
+            for index, batch in enumerate(datamodule.train_dataloader()):
+                if index == self.hparams.batchnorm_batches:
+                    break
+                images = datamodule.augmentation(batch["images"].to(self.device), train=datamodule.augment)
+                self(images)
+        for norm, momentum in zip(norms, momenta):
+            norm.momentum = momentum
+        self.train(was_training)
+
+    def on_validation_epoch_start(self) -> None:
+        super().on_validation_epoch_start()
+        if self.trainer.state.fn == "fit" and not self.trainer.sanity_checking:
+            self.recalibrate_batchnorm()
 
     def _evaluate(self, batch: dict, prefix: str) -> None:
         loss, p_hat, q_hat, p, q = self._step(batch)
