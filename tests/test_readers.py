@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -188,7 +188,7 @@ def test_windows_of_four_per_stream(tmp_path):
     assert windows[2].images[-1] == sequences[0].images[-1]
 
 
-def test_seven_scenes_reads_thousands_of_frames_fast(tmp_path):
+def test_seven_scenes_reads_thousands_of_frames_without_decoding_images(tmp_path, monkeypatch):
     poses = known_poses(40)
     frames = 3000
     folder = write_seven_scenes(tmp_path, {"seq-01": poses[:4]}, ["seq-01"], ["seq-01"], depth=False)
@@ -201,12 +201,15 @@ def test_seven_scenes_reads_thousands_of_frames_fast(tmp_path):
             "".join(" ".join(repr(float(v)) for v in row) + "\n" for row in pose)
         )
 
-    start = time.perf_counter()
+    def refuse(*args, **kwargs):
+        raise AssertionError("a reader decoded an image")
+
+    # Readers record paths only (speed is measured in benchmarks/, not asserted here).
+    monkeypatch.setattr(cv2, "imread", refuse)
+    monkeypatch.setattr(cv2, "imdecode", refuse)
     (sequence,) = read_seven_scenes(tmp_path, "train")
-    elapsed = time.perf_counter() - start
     assert len(sequence) == frames
-    # About 0.1 s here; the bound only guards against per-frame image decoding or re-listing.
-    assert elapsed < 3.0, f"reading {frames} frames took {elapsed:.2f} s"
+    torch.testing.assert_close(sequence.positions[41], torch.from_numpy(poses[1][:3, 3]))
 
 
 # --- Cambridge Landmarks -----------------------------------------------------------------------
