@@ -128,3 +128,16 @@ def test_rpr_learns_motion_from_flow(synthetic_root, tmp_path):
             errors.append((dp_hat - dp).norm(dim=-1).flatten())
             zero_errors.append(dp.norm(dim=-1).flatten())
     assert torch.cat(errors).median() < 0.5 * torch.cat(zero_errors).median()
+
+
+def test_network_backend_fills_the_cache_in_setup(synthetic_root, tmp_path, monkeypatch):
+    """FlowNet2-S (random weights: only the plumbing is under test) computes every pair in setup."""
+    settings = FlowSettings(backend="flownet2s", options={"random_weights": True}, batch_size=32)
+    datamodule = PoseDataModule(root=str(synthetic_root), image_frames=[], short_side=None, crop=32, batch_size=8,
+                                num_workers=0, cache_dir=str(tmp_path / "cache"), flow=settings)
+    datamodule.setup("fit")
+    pairs = datamodule.flow_pairs(["train", "validation"])
+    assert datamodule.flow_cache.stats["misses"] == len(pairs)
+    with record_image_opens(monkeypatch) as opened:
+        batch = next(iter(datamodule.train_dataloader()))
+    assert opened == [] and batch["zones"].shape == (8, 3, 512)

@@ -16,7 +16,7 @@ A batch is a dict:
 
 The flow cache is filled during the first epoch: a CPU backend (DIS) runs in the workers on the
 pairs the cache lacks; a network backend (FlowNet2-S, RAFT) fills it in :meth:`setup` on the
-trainer's device, in batches. Before that, :meth:`setup` makes sure the image index knows every
+trainer's device, in batches (under DDP on global rank 0 only, the other ranks wait). Before that, :meth:`setup` makes sure the image index knows every
 frame's digest and persists it, so that from then on (the second epoch, a resumed run, another
 stage) a window's zone features come from ``os.stat`` and one ``np.load`` per pair: no image is
 opened or decoded.
@@ -208,7 +208,13 @@ class PoseDataModule(LightningDataModule):
                 self.flow_cache.index.digest(path)
         self.flow_cache.flush()
         if self.flow_backend.device_policy == "input":
-            self.fill_flow_cache(splits, device=self._device())
+            # A network backend computes on the trainer's device. Under DDP only global rank 0
+            # fills the cache; the other ranks wait and then read the same entries.
+            trainer = self.trainer
+            if trainer is None or trainer.is_global_zero:
+                self.fill_flow_cache(splits, device=self._device())
+            if trainer is not None and trainer.world_size > 1:
+                trainer.strategy.barrier("vipr-flow-cache")
 
     def _device(self) -> torch.device:
         trainer = self.trainer
