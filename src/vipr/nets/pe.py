@@ -11,7 +11,29 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from vipr.geometry import quaternion_normalize, quaternion_rotate
+
 INPUT_SIZE = 14
+
+
+def pose_estimation_inputs(p: torch.Tensor, q: torch.Tensor, dp: torch.Tensor, dq: torch.Tensor) -> torch.Tensor:
+    """The PE input ``(B, 3, 14)`` from APR and RPR outputs (paper §3.3, Fig. 4).
+
+    Args:
+        p, q: the APR's absolute poses of frames t-1, t, t+1: ``(B, 3, 3)`` and ``(B, 3, 4)``.
+        dp, dq: the RPR's relative poses of the pairs (t-1,t), (t,t+1), (t+1,t+2):
+            ``(B, 3, 3)`` in each pair's first camera frame and ``(B, 3, 4)``.
+
+    Returns:
+        ``[p, q, Δp_world, Δq]`` per frame, where ``Δp_world = R(q) Δp`` is the displacement
+        rotated back into the world frame with the APR's orientation (paper eq. 3), so that
+        ``p_n + Δp_world,n`` estimates ``p_{n+1}``.
+    """
+    for name, tensor, size in (("p", p, 3), ("q", q, 4), ("dp", dp, 3), ("dq", dq, 4)):
+        if tensor.dim() != 3 or tensor.shape[1:] != (3, size):
+            raise ValueError(f"{name} must have shape (B, 3, {size}), got {tuple(tensor.shape)}")
+    q_unit = quaternion_normalize(q)
+    return torch.cat([p, q_unit, quaternion_rotate(q_unit, dp), quaternion_normalize(dq)], dim=-1)
 
 
 class PoseEstimationNet(nn.Module):
