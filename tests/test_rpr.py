@@ -65,7 +65,9 @@ def test_second_epoch_opens_no_image(synthetic_root, tmp_path, monkeypatch):
     datamodule.setup("fit")
     # The first epoch: training and validation batches fill the cache.
     first = [batch["zones"] for batch in [*datamodule.train_dataloader(), *datamodule.val_dataloader()]]
-    assert first[0].shape == (8, 3, 512) and datamodule.flow_cache.stats["misses"] > 0
+    assert first[0].shape == (8, 3, 512)
+    # Every pair of every sequence was computed in the first epoch (no window left out).
+    assert datamodule.flow_cache.stats["misses"] == len(datamodule.flow_pairs(["train", "validation"]))
     with record_image_opens(monkeypatch) as opened:
         second = rpr_datamodule(synthetic_root, tmp_path / "cache")  # as a new process would
         second.setup("fit")

@@ -264,7 +264,9 @@ class PoseDataModule(LightningDataModule):
             num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
             pin_memory=torch.cuda.is_available(),
-            drop_last=shuffle and len(dataset) > self.batch_size,
+            # Every window every epoch: a dropped last batch would leave its pairs out of the
+            # first epoch's flow cache, and a later epoch would then open their images.
+            drop_last=False,
         )
 
     def train_dataloader(self) -> DataLoader:
