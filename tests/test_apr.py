@@ -12,7 +12,7 @@ from vipr.data.augmentation import WindowAugmentation
 from vipr.data.datamodule import PoseDataModule, split_holdout
 from vipr.errors import ConfigError
 from vipr.models.apr import APRModule
-from vipr.nets.apr import AbsolutePoseNet, load_googlenet_weights
+from vipr.nets.apr import AbsolutePoseNet
 
 from pathlib import Path
 

@@ -16,7 +16,6 @@ import torch
 from datasets import (
     known_poses,
     pose_matrix,
-    quaternion_of,
     rotation,
     write_cambridge,
     write_depth,
