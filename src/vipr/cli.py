@@ -27,7 +27,7 @@ LIGHTNING_COMMANDS = {
     "fit": "train a stage (APR, RPR, PE or E2E) from a config",
     "validate": "run one evaluation epoch on the validation split",
     "test": "evaluate on the test split",
-    "predict": "write predictions",
+    "predict": "write predictions (--config: a dataset split; --images DIR|--video FILE: streaming ViPR)",
 }
 
 
@@ -50,6 +50,8 @@ EXTRA_COMMANDS = {
     "synth": Command("vipr.synth:synth", "generate a synthetic warehouse dataset (7-Scenes layout)"),
     "cache-flow": Command("vipr.flow.command:cache_flow", "fill the flow cache of a config ahead of training",
                           raw_arguments=True),
+    "export": Command("vipr.inference.export:export_command", "export the APR, RPR and PE networks (torch.export)",
+                      raw_arguments=True),
 }
 
 
@@ -72,6 +74,17 @@ def run_extra_command(name: str, args: list[str]):
     return auto_cli(command.function(), args=args, prog=f"vipr {name}", parser_mode="omegaconf")
 
 
+def streaming_predict(args: list[str]) -> bool:
+    """Run ``vipr predict --images|--video …`` (streaming ViPR) and return True; False leaves
+    ``vipr predict --config …`` to LightningCLI."""
+    from vipr.inference.command import is_streaming, predict
+
+    if not is_streaming(args):
+        return False
+    predict(args)
+    return True
+
+
 def lightning_cli_class():
     """The LightningCLI subclass with vipr's run-folder layout (DESIGN.md §5).
 
@@ -81,8 +94,11 @@ def lightning_cli_class():
     there, a new version per run, so that a resumed or test run never overwrites the metrics
     of an earlier one.
     """
+    from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
+
+    from vipr.checkpointing import AtomicCheckpointIO, resolve_ckpt_path
     from lightning.pytorch.loggers import CSVLogger
 
     class RunFolderSaveConfig(SaveConfigCallback):
@@ -101,8 +117,12 @@ def lightning_cli_class():
 
     class ViprCLI(LightningCLI):
         def add_arguments_to_parser(self, parser) -> None:
+            from vipr.callbacks import NonFiniteGuard
+
             # Always present, so every stage writes checkpoints/last.ckpt (see defaults.yaml).
             parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
+            # Always present too: a NaN/Inf loss or gradient stops (or skips) its step, named.
+            parser.add_lightning_class_args(NonFiniteGuard, "nonfinite")
 
         def instantiate_trainer(self, **kwargs):
             trainer_config = self._get(self.config_init, "trainer", default={})
@@ -115,8 +135,21 @@ def lightning_cli_class():
                     callback.dirpath = str(root / "checkpoints")
             if trainer_config.get("enable_checkpointing") is False:
                 callbacks = [callback for callback in callbacks if not isinstance(callback, ModelCheckpoint)]
+            # Atomic, fsynced checkpoint writes in the run folder, weights-only loads
+            # (vipr.checkpointing), unless the config brings its own CheckpointIO plugin.
+            plugins = trainer_config.get("plugins") or []
+            plugins = list(plugins) if isinstance(plugins, (list, tuple)) else [plugins]
+            if not any(isinstance(plugin, CheckpointIO) for plugin in plugins):
+                trainer_config["plugins"] = [*plugins, AtomicCheckpointIO()]
             # Lightning's own instantiate_trainer, with the callback list decided above.
             return self._instantiate_trainer({**trainer_config, **kwargs}, callbacks)
+
+        def _prepare_subcommand_kwargs(self, subcommand: str) -> dict:
+            kwargs = super()._prepare_subcommand_kwargs(subcommand)
+            if "ckpt_path" in kwargs:
+                # `last` also considers SLURM hpc checkpoints; see vipr.checkpointing.
+                kwargs["ckpt_path"] = resolve_ckpt_path(self.trainer, subcommand, kwargs["ckpt_path"])
+            return kwargs
 
     return ViprCLI, RunFolderSaveConfig
 
@@ -165,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0 if args else 2
         if args[0] in EXTRA_COMMANDS:
             run_extra_command(args[0], args[1:])
+        elif args[0] == "predict" and streaming_predict(args[1:]):
+            pass
         elif args[0] in LIGHTNING_COMMANDS:
             run_lightning_cli(None if argv is None else args)
         else:

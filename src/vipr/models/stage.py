@@ -7,7 +7,13 @@ plus the epoch-end hooks that log and write its metrics.
 
 from __future__ import annotations
 
+import random
+
+import numpy as np
+import torch
 from lightning.pytorch import LightningModule
+
+from vipr.errors import ConfigError
 
 
 class StageModule(LightningModule):
@@ -31,3 +37,48 @@ class StageModule(LightningModule):
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         # Lets a later stage (and a resume) tell which stage wrote a checkpoint.
         checkpoint["vipr_stage"] = self.stage
+        # Random states, so that a resumed run draws the augmentation and dropout numbers the
+        # uninterrupted run would have drawn (plain tensors and lists: weights_only loads them).
+        checkpoint["vipr_rng"] = rng_state()
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        # Every ckpt_path Lightning loads passes here, including the SLURM hpc checkpoint it picks
+        # by itself: a stage never resumes from (or tests) another stage's weights.
+        found = checkpoint.get("vipr_stage")
+        if found != self.stage:
+            trainer = self._trainer
+            path = getattr(trainer, "ckpt_path", None) if trainer is not None else None
+            raise ConfigError(f"ckpt_path {path or '(checkpoint)'}: a {found or 'non-vipr'} checkpoint, expected a "
+                              f"{self.stage} checkpoint (each stage resumes only from its own run folder)")
+        trainer = self._trainer
+        if "vipr_rng" in checkpoint and trainer is not None and trainer.state.fn == "fit":
+            set_rng_state(checkpoint["vipr_rng"])
+
+
+def rng_state() -> dict:
+    """torch (CPU and CUDA), numpy and Python random states as tensors and lists."""
+    _, keys, position, has_gauss, cached = np.random.get_state()
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "numpy": [torch.from_numpy(keys.astype(np.int64)), int(position), int(has_gauss), float(cached)],
+        "python": _to_lists(random.getstate()),
+    }
+
+
+def set_rng_state(state: dict) -> None:
+    """Restore what :func:`rng_state` returned."""
+    torch.set_rng_state(state["torch"])
+    if state.get("cuda") and torch.cuda.is_available() and len(state["cuda"]) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(state["cuda"])
+    keys, position, has_gauss, cached = state["numpy"]
+    np.random.set_state(("MT19937", keys.numpy().astype(np.uint32), position, has_gauss, cached))
+    random.setstate(_to_tuples(state["python"]))
+
+
+def _to_lists(value):
+    return [_to_lists(item) for item in value] if isinstance(value, tuple) else value
+
+
+def _to_tuples(value):
+    return tuple(_to_tuples(item) for item in value) if isinstance(value, list) else value
