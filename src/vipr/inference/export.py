@@ -1,0 +1,136 @@
+"""``vipr export``: the trained ViPR networks as ``torch.export`` programs for deployment on a vehicle.
+
+    vipr export --pe-checkpoint runs/quickstart/pe/checkpoints/last.ckpt --out exported/
+
+writes into ``--out``:
+
+=====================  ================================================================================
+``apr_encoder.pt2``    ``(N, 3, crop, crop)`` centre-cropped RGB in [0, 1] → ``(N, 1024)`` (normalisation inside)
+``apr_heads.pt2``      ``(B, 3, 1024)`` features of t-1, t, t+1 → ``p (B, 3, 3)`` metres, ``q (B, 3, 4)``
+``rpr.pt2``            ``(B, 3, 512)`` zone features (pixels) → ``Δp (B, 3, 3)``, ``Δq (B, 3, 4)``
+``pe.pt2``             ``p, q, Δp, Δq`` → ``p_t (B, 3)`` metres, ``q_t (B, 4)`` (w, x, y, z)
+``vipr_export.json``   the preprocessing (sizes, crop, flow backend and settings), shapes, conventions
+=====================  ================================================================================
+
+The encoder and heads are separate programs so that a streaming runtime can encode each frame
+once and reuse its features across three windows (:mod:`vipr.inference.streaming`). The batch
+dimension is dynamic. Load with ``torch.export.load(path).module()`` (or compile ahead of time
+with AOTInductor for C++). TorchScript is deprecated in torch 2.14 and ONNX would need the
+``onnx``/``onnxscript`` packages, so ``torch.export`` it is.
+
+The optical flow is **not** in the exported graphs: DIS is OpenCV code, and the resize, crop and
+zone averaging around it stay in the runtime (the JSON says exactly which). A runtime computes
+zone features as :func:`vipr.flow.zones.zone_features` does: the mean u and v of the flow over
+16 × 16 area zones, all u zones row-major, then all v zones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import warnings
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch.export import Dim
+
+from vipr.flow.zones import ZONES, feature_size
+from vipr.inference.streaming import LATENCY_FRAMES, StreamingViPR
+from vipr.io import atomic_write_bytes, atomic_write_json
+from vipr.nets.apr import FEATURE_SIZE
+
+NAMES = ("apr_encoder", "apr_heads", "rpr", "pe")
+MANIFEST = "vipr_export.json"
+
+
+def example_inputs(vipr: StreamingViPR, batch: int = 2) -> dict[str, tuple[torch.Tensor, ...]]:
+    """Example inputs of each exported program (random; batch 2 so that the batch stays dynamic)."""
+    device, crop = vipr.device, vipr.settings.crop
+    q = torch.nn.functional.normalize(torch.randn(batch, 3, 4, device=device), dim=-1)
+    return {
+        "apr_encoder": (torch.rand(batch, 3, crop, crop, device=device),),
+        "apr_heads": (torch.randn(batch, 3, FEATURE_SIZE, device=device),),
+        "rpr": (torch.randn(batch, 3, feature_size(ZONES), device=device),),
+        "pe": (torch.randn(batch, 3, 3, device=device), q, 0.1 * torch.randn(batch, 3, 3, device=device), q),
+    }
+
+
+def stage_modules(vipr: StreamingViPR) -> dict[str, nn.Module]:
+    return {"apr_encoder": vipr.encoder, "apr_heads": vipr.heads, "rpr": vipr.rpr, "pe": vipr.pe}
+
+
+def export_programs(vipr: StreamingViPR) -> dict[str, torch.export.ExportedProgram]:
+    """``torch.export`` each stage of ``vipr`` (eval mode) with a dynamic batch dimension."""
+    inputs = example_inputs(vipr)
+    programs = {}
+    for name, module in stage_modules(vipr).items():
+        batch = Dim("batch")
+        dynamic = tuple({0: batch} for _ in inputs[name])
+        with warnings.catch_warnings():
+            # nn.LSTM's flat weight list is re-assigned while tracing; harmless here.
+            warnings.filterwarnings("ignore", message="The tensor attributes .*_flat_weights")
+            programs[name] = torch.export.export(module.eval(), inputs[name], dynamic_shapes=dynamic)
+    return programs
+
+
+def manifest(vipr: StreamingViPR, checkpoints: dict[str, str]) -> dict:
+    """What a runtime must do around the graphs, as plain values."""
+    settings = vipr.settings.to_dict()
+    if settings["flow"].get("weights"):
+        settings["flow"]["weights"] = str(settings["flow"]["weights"])
+    return {
+        "format": "vipr-export-v1",
+        "torch": torch.__version__,
+        "checkpoints": checkpoints,
+        "preprocessing": {
+            **settings,
+            "apr": "BGR decode; resize shorter side to short_side (cv2.INTER_AREA); RGB; centre crop crop×crop "
+                   "(top-left ((H-crop)//2, (W-crop)//2)); /255 → apr_encoder (it normalises itself)",
+            "flow": "resize shorter side to flow.short_side (INTER_AREA); RGB; centre crop flow.crop; uint8 RGB → "
+                    "backend; zone features: mean u, v over 16×16 area zones, u zones row-major then v zones, "
+                    "(512,) per pair, in flow.units",
+        },
+        "window": "frames t-1, t, t+1, t+2; apr_heads on the encoder features of t-1, t, t+1; rpr on the pairs "
+                  "(t-1,t), (t,t+1), (t+1,t+2); pe → pose of frame t",
+        "latency_frames": LATENCY_FRAMES,
+        "conventions": "camera-to-world, metres; quaternions (w, x, y, z); Δp in each pair's first camera frame",
+        "programs": {name: f"{name}.pt2" for name in NAMES},
+    }
+
+
+def export(vipr: StreamingViPR, out: str | Path, checkpoints: dict[str, str] | None = None) -> dict[str, Path]:
+    """Write the four programs and the manifest into ``out``; returns name → path."""
+    out = Path(out).expanduser()
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, program in export_programs(vipr).items():
+        temporary = out / f".{name}.pt2.partial"
+        torch.export.save(program, temporary)
+        paths[name] = out / f"{name}.pt2"
+        atomic_write_bytes(paths[name], temporary.read_bytes())
+        temporary.unlink()
+    atomic_write_json(out / MANIFEST, manifest(vipr, checkpoints or {}))
+    return paths
+
+
+def load_programs(folder: str | Path) -> dict[str, nn.Module]:
+    """The exported programs of ``folder`` as callable modules."""
+    folder = Path(folder)
+    return {name: torch.export.load(folder / f"{name}.pt2").module() for name in NAMES}
+
+
+def export_command(args: list[str]) -> None:
+    """The ``vipr export`` command (raw arguments, see :mod:`vipr.cli`)."""
+    parser = argparse.ArgumentParser(prog="vipr export", description=__doc__.splitlines()[0])
+    parser.add_argument("--pe-checkpoint", required=True, metavar="CKPT", help="the PE stage's checkpoint")
+    parser.add_argument("--apr-checkpoint", metavar="CKPT", help="instead of the PE's hparams.apr_checkpoint")
+    parser.add_argument("--rpr-checkpoint", metavar="CKPT", help="instead of the PE's hparams.rpr_checkpoint")
+    parser.add_argument("--out", required=True, metavar="DIR", help="folder for the .pt2 programs and the manifest")
+    parser.add_argument("--device", default="cpu", help="device the programs are exported for")
+    options = parser.parse_args(args)
+    vipr = StreamingViPR.from_checkpoints(options.pe_checkpoint, options.apr_checkpoint, options.rpr_checkpoint,
+                                          device=options.device)
+    paths = export(vipr, options.out, {"pe": options.pe_checkpoint, "apr": options.apr_checkpoint or "",
+                                       "rpr": options.rpr_checkpoint or ""})
+    print(f"vipr export: {', '.join(str(path) for path in paths.values())} and {Path(options.out) / MANIFEST}")

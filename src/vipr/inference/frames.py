@@ -1,0 +1,118 @@
+"""Frames of one camera stream for online inference: an image folder or a video file.
+
+Training decodes each image with :func:`vipr.data.images.load_rgb` (``cv2.imdecode`` to BGR,
+``cv2.resize`` with the area filter to the configured shorter side, BGR → RGB). Online, a frame
+is decoded once and then resized twice (for the APR and for the flow, which may use other sizes),
+so :func:`decode_bgr` and :func:`resized_rgb` split ``load_rgb`` into those two steps with the
+very same OpenCV calls; tests/test_inference.py pins that they give ``load_rgb``'s bytes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from vipr.data.images import resize_shape
+from vipr.errors import ConfigError, DataError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One decoded frame: ``bgr (H, W, 3)`` uint8 as OpenCV decodes it, its index in the stream,
+    a timestamp in seconds and a name (the file name, or ``frame-N`` for a video)."""
+
+    index: int
+    timestamp: float
+    name: str
+    bgr: np.ndarray
+
+
+def decode_bgr(path: str | Path) -> np.ndarray:
+    """``(H, W, 3)`` uint8 BGR of an image file, decoded as :func:`vipr.data.images.load_rgb` does.
+
+    Raises:
+        DataError: the file is missing, empty or not a decodable image.
+    """
+    data = np.fromfile(str(path), dtype=np.uint8) if Path(path).is_file() else None
+    if data is None:
+        raise DataError(f"{path}: image file is missing")
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if image is None:
+        raise DataError(f"{path}: not a decodable image ({data.size} bytes)")
+    return image
+
+
+def resized_rgb(bgr: np.ndarray, short_side: int | None) -> torch.Tensor:
+    """``(3, H', W')`` uint8 RGB with the shorter side resized to ``short_side`` (area filter; None
+    keeps the size): the second half of :func:`vipr.data.images.load_rgb`."""
+    image = bgr
+    if short_side is not None:
+        height, width = resize_shape(*image.shape[:2], short_side)
+        if (height, width) != image.shape[:2]:
+            image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+    image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
+
+
+def folder_images(folder: str | Path, pattern: str | None = None) -> list[Path]:
+    """The frames of an image folder in name order.
+
+    With ``pattern`` (a glob such as ``"*.png"``) exactly those files; otherwise the 7-Scenes
+    colour frames (``*.color.png``) when there are any (the folder also holds depth images),
+    else every file with an image suffix.
+
+    Raises:
+        ConfigError: no such folder, or no image in it.
+    """
+    folder = Path(folder).expanduser()
+    if not folder.is_dir():
+        raise ConfigError(f"--images {folder}: no such folder")
+    if pattern is not None:
+        paths = sorted(folder.glob(pattern))
+    else:
+        paths = sorted(folder.glob("*.color.*")) or sorted(
+            path for path in folder.iterdir() if path.suffix.lower() in IMAGE_SUFFIXES)
+    paths = [path for path in paths if path.is_file()]
+    if not paths:
+        raise ConfigError(f"--images {folder}: no image files"
+                          + (f" matching {pattern!r}" if pattern else f" ({', '.join(IMAGE_SUFFIXES)})"))
+    return paths
+
+
+def folder_frames(folder: str | Path, fps: float, pattern: str | None = None) -> Iterator[Frame]:
+    """Frames of an image folder; timestamps ``index / fps`` (image files carry no time)."""
+    for index, path in enumerate(folder_images(folder, pattern)):
+        yield Frame(index, index / fps, path.name, decode_bgr(path))
+
+
+def video_frames(path: str | Path) -> Iterator[Frame]:
+    """Frames of a video read with ``cv2.VideoCapture``; timestamps ``index / fps`` with the
+    container's frame rate (``CAP_PROP_POS_MSEC`` differs between OpenCV's decoders).
+
+    Raises:
+        ConfigError: the file is missing or OpenCV cannot open it.
+    """
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise ConfigError(f"--video {path}: no such file")
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        raise ConfigError(f"--video {path}: OpenCV cannot open it (no decoder for this format?)")
+    fps = capture.get(cv2.CAP_PROP_FPS) or 30.0
+    try:
+        index = 0
+        while True:
+            ok, bgr = capture.read()
+            if not ok:
+                break
+            yield Frame(index, index / fps, f"frame-{index:06d}", bgr)
+            index += 1
+    finally:
+        capture.release()

@@ -1,0 +1,70 @@
+"""The networks of one ViPR frame step as plain modules: what runs eagerly online and what is exported.
+
+Each wraps a trained stage module and applies exactly what that module's own ``forward`` applies
+around its network, so that splitting the APR into encoder and heads changes no number:
+
+* :class:`EncoderStage`: ``(N, 3, crop, crop)`` centre-cropped RGB in [0, 1] → ``(N, 1024)``
+  GoogLeNet features, after the APR's ``image_mean``/``image_std`` normalisation (paper §3.1).
+* :class:`HeadsStage`: the three per-position heads on cached features ``(B, 3, 1024)`` →
+  ``p (B, 3, 3)`` metres (``position_mean + position_scale · p``, as ``APRModule.forward``),
+  ``q (B, 3, 4)`` (w, x, y, z), unnormalised.
+* :class:`RPRStage`: zone features ``(B, 3, 512)`` in pixels → ``Δp (B, 3, 3)`` metres in each
+  pair's first camera frame, ``Δq (B, 3, 4)`` (``RPRModule.forward``, its ``input_scale``; §3.2).
+* :class:`PEStage`: ``PEModule.estimate(p, q, Δp, Δq)`` → ``p_t (B, 3)`` metres, ``q_t (B, 4)`` (§3.3).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class EncoderStage(nn.Module):
+    """The APR's normalisation and shared GoogLeNet encoder: ``(N, 3, crop, crop)`` in [0, 1] → ``(N, 1024)``."""
+
+    def __init__(self, apr: nn.Module):
+        super().__init__()
+        self.encoder = apr.network.encoder
+        self.register_buffer("image_mean", apr.image_mean.detach().clone().view(1, 3, 1, 1))
+        self.register_buffer("image_std", apr.image_std.detach().clone().view(1, 3, 1, 1))
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.encoder((images - self.image_mean) / self.image_std)
+
+
+class HeadsStage(nn.Module):
+    """The APR's regression (temporal LSTM if any, then one head per window position) on cached features."""
+
+    def __init__(self, apr: nn.Module):
+        super().__init__()
+        self.network = apr.network
+        self.register_buffer("position_mean", apr.position_mean.detach().clone())
+        self.register_buffer("position_scale", apr.position_scale.detach().clone())
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        p, q = self.network.regress(features)
+        return self.position_mean + self.position_scale * p, q
+
+
+class RPRStage(nn.Module):
+    """The RPR network with its input scaling: zone features ``(B, 3, 512)`` → ``Δp``, ``Δq``."""
+
+    def __init__(self, rpr: nn.Module):
+        super().__init__()
+        self.network = rpr.network
+        self.input_scale = float(rpr.hparams.input_scale)
+
+    def forward(self, zones: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.network(zones * self.input_scale)
+
+
+class PEStage(nn.Module):
+    """The PE stage's ``estimate``: APR poses of t-1, t, t+1 and RPR poses of the three pairs → pose of t."""
+
+    def __init__(self, pe: nn.Module):
+        super().__init__()
+        self.pe = pe
+
+    def forward(self, p: torch.Tensor, q: torch.Tensor, dp: torch.Tensor,
+                dq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.pe.estimate(p, q, dp, dq)

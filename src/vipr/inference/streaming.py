@@ -1,0 +1,169 @@
+"""Streaming ViPR (paper §3, Fig. 1): poses from a camera stream, one frame at a time.
+
+A window is frames t-1, t, t+1, t+2 (DESIGN.md §1): the APR sees t-1, t, t+1, the RPR the pairs
+(t-1,t), (t,t+1), (t+1,t+2), and the PE returns the pose of frame t. Consecutive windows share
+three frames and two pairs, so each frame's GoogLeNet features and each pair's zone features are
+computed once, on arrival, and kept in ring buffers of the last three. A new frame costs
+
+    one encoder forward + one flow (previous, new) + the three APR heads + the RPR LSTMs + the PE,
+
+instead of three encoder forwards and three flows per window (:mod:`vipr.inference.window`).
+
+Latency: the pose of frame t is known once frame t+2 has arrived, i.e. :data:`LATENCY_FRAMES`
+= 2 frames behind the newest; the first pose (frame 1) comes with the 4th frame, and frame 0 and
+the last two frames of a stream get none.
+
+Preprocessing is training's (:mod:`vipr.inference.settings`): APR frames resized like
+``load_rgb(path, data.short_side)``, centre-cropped by ``WindowAugmentation(train=False)`` and
+normalised with the APR's buffers; flow frames resized like ``load_rgb(path, flow.short_side)``
+and cropped by the RPR run's :class:`~vipr.flow.preprocessing.FlowPreprocessing`, then the flow
+backend and :func:`~vipr.flow.zones.zone_features` with the run's units — the path the flow cache
+fills (:meth:`vipr.flow.cache.FlowCache.zone_features_from_files`).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vipr.data.augmentation import WindowAugmentation
+from vipr.errors import ConfigError
+from vipr.flow.backend import FlowBackend
+from vipr.flow.preprocessing import FlowPreprocessing
+from vipr.flow.zones import ZONES, zone_features
+from vipr.inference.frames import resized_rgb
+from vipr.inference.settings import InputSettings, input_settings
+from vipr.inference.stages import EncoderStage, HeadsStage, PEStage, RPRStage
+from vipr.models.loading import load_stage
+
+#: Frames between the newest frame and the frame whose pose is output (window t-1 … t+2).
+LATENCY_FRAMES = 2
+#: Window position of frame t.
+CENTRE = 1
+
+
+@dataclass(frozen=True)
+class StreamingPose:
+    """The pose of frame ``frame`` (its index in the stream): ``position (3,)`` metres, camera
+    centre in the world; ``quaternion (4,)`` (w, x, y, z), unit, camera-to-world."""
+
+    frame: int
+    position: torch.Tensor
+    quaternion: torch.Tensor
+
+
+class StreamingViPR:
+    """Online ViPR: :meth:`push` each frame; it returns the pose of frame ``index - 2`` (or None).
+
+    Args:
+        apr, rpr, pe: the trained stage modules (``APRModule`` with 3 frames, ``RPRModule``, a
+            PE with ``estimate(p, q, dp, dq)``), e.g. from :meth:`from_checkpoints`.
+        settings: how training prepared their inputs (:func:`vipr.inference.settings.input_settings`).
+        device: where the networks run; a CPU flow backend (DIS) computes on the host.
+        flow_backend: built from ``settings.flow`` when None.
+
+    Example::
+
+        vipr = StreamingViPR.from_checkpoints("runs/quickstart/pe/checkpoints/last.ckpt")
+        for frame in video_frames("drive.avi"):
+            pose = vipr.push(frame.bgr)      # BGR uint8 (H, W, 3), as OpenCV decodes
+            if pose is not None:
+                print(pose.frame, pose.position, pose.quaternion)
+    """
+
+    def __init__(self, apr, rpr, pe, settings: InputSettings, *, device: str | torch.device = "cpu",
+                 flow_backend: FlowBackend | None = None):
+        if getattr(apr.hparams, "frames", 3) != 3:
+            raise ConfigError(f"ViPR needs the 3-frame APR (t-1, t, t+1), got an APR with frames={apr.hparams.frames}")
+        self.device = torch.device(device)
+        self.settings = settings
+        self.encoder = EncoderStage(apr).to(self.device).eval()
+        self.heads = HeadsStage(apr).to(self.device).eval()
+        self.rpr = RPRStage(rpr).to(self.device).eval()
+        self.pe = PEStage(pe).to(self.device).eval()
+        self.crop = WindowAugmentation(settings.crop)
+        self.flow_backend = flow_backend if flow_backend is not None else settings.flow.build_backend()
+        self.flow_device = self.device if self.flow_backend.device_policy == "input" else torch.device("cpu")
+        self.flow_backend.to(self.flow_device)
+        self.flow_preprocessing = FlowPreprocessing(settings.flow.short_side, settings.flow.crop)
+        self.reset()
+
+    @classmethod
+    def from_checkpoints(cls, pe_checkpoint: str | Path, apr_checkpoint: str | Path | None = None,
+                         rpr_checkpoint: str | Path | None = None, *, device: str | torch.device = "cpu",
+                         flow_weights: str | None = None) -> "StreamingViPR":
+        """Load the three stages; the APR and RPR paths default to the PE's ``apr_checkpoint`` and
+        ``rpr_checkpoint`` hyper-parameters (the checkpoints it was trained on).
+
+        ``flow_weights`` replaces the RPR run's flow weights path (a FlowNet2-S file that has moved).
+        """
+        pe = load_stage(pe_checkpoint, "pe", key="--pe-checkpoint")
+        apr_checkpoint = apr_checkpoint or pe.hparams.get("apr_checkpoint")
+        rpr_checkpoint = rpr_checkpoint or pe.hparams.get("rpr_checkpoint")
+        if not apr_checkpoint or not rpr_checkpoint:
+            raise ConfigError(f"--pe-checkpoint {pe_checkpoint}: it names no APR/RPR checkpoint; "
+                              "give --apr-checkpoint and --rpr-checkpoint")
+        apr = load_stage(apr_checkpoint, "apr", key="apr_checkpoint")
+        rpr = load_stage(rpr_checkpoint, "rpr", key="rpr_checkpoint")
+        settings = input_settings(apr_checkpoint, rpr_checkpoint)
+        if flow_weights is not None:
+            settings = InputSettings(settings.short_side, settings.crop,
+                                     type(settings.flow)(**{**settings.flow.__dict__, "weights": flow_weights}))
+        return cls(apr, rpr, pe, settings, device=device)
+
+    def reset(self) -> None:
+        """Forget the stream (start of a new sequence)."""
+        self.frames_seen = 0
+        self.features: deque[torch.Tensor] = deque(maxlen=3)  # (1024,) of the last 3 frames
+        self.zones: deque[torch.Tensor] = deque(maxlen=3)  # (512,) of the last 3 pairs
+        self.previous_flow_frame: torch.Tensor | None = None
+
+    # -- the pieces of one step (also timed one by one in benchmarks/latency.py) -----------
+    def encoder_input(self, bgr: np.ndarray) -> torch.Tensor:
+        """``(1, 3, crop, crop)`` float in [0, 1] on the device: resized, converted, centre-cropped."""
+        image = resized_rgb(bgr, self.settings.short_side).to(self.device)
+        return self.crop(image[None, None], train=False)[0]
+
+    def flow_input(self, bgr: np.ndarray) -> torch.Tensor:
+        """``(1, 3, h, w)`` uint8 RGB for the flow backend, prepared as the flow cache prepares files."""
+        image = self.flow_preprocessing.apply(resized_rgb(bgr, self.settings.flow.short_side))
+        return image[None].to(self.flow_device)
+
+    def pair_zones(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
+        """Zone features ``(512,)`` of the pair (first → second), on the networks' device."""
+        flow = self.flow_backend(first, second)
+        return zone_features(flow, ZONES, self.settings.flow.units)[0].to(self.device)
+
+    def estimate(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """APR heads, RPR and PE on the buffered window: ``p_t (1, 3)``, ``q_t (1, 4)``."""
+        p, q = self.heads(torch.stack(list(self.features))[None])
+        dp, dq = self.rpr(torch.stack(list(self.zones))[None])
+        return self.pe(p, q, dp, dq)
+
+    @torch.inference_mode()
+    def push(self, bgr: np.ndarray) -> StreamingPose | None:
+        """Take the next frame ``(H, W, 3)`` uint8 BGR; return the pose of the frame two back, or None.
+
+        The features of frame n-1 are the APR input of the window ending at frame n (t+2 = n);
+        frame n's own features wait in the buffer for the next two windows.
+        """
+        if not isinstance(bgr, np.ndarray) or bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
+            shape = getattr(bgr, "shape", type(bgr).__name__)
+            raise ValueError(f"frame must be a (H, W, 3) uint8 BGR array, got {shape}")
+        index = self.frames_seen
+        self.frames_seen += 1
+        flow_frame = self.flow_input(bgr)
+        if self.previous_flow_frame is not None:
+            self.zones.append(self.pair_zones(self.previous_flow_frame, flow_frame))
+        self.previous_flow_frame = flow_frame
+        result = None
+        if len(self.features) == 3 and len(self.zones) == 3:
+            # Window index-3 … index: APR on frames index-3 … index-1 (buffered), RPR on its pairs.
+            p_t, q_t = self.estimate()
+            result = StreamingPose(index - LATENCY_FRAMES, p_t[0].float().cpu(), q_t[0].float().cpu())
+        self.features.append(self.encoder(self.encoder_input(bgr))[0])
+        return result

@@ -1,0 +1,184 @@
+"""Streaming inference: the online path gives the DataModule's window-by-window poses, frame by frame."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from vipr.data.datamodule import PoseDataModule
+from vipr.data.images import load_rgb
+from vipr.errors import ConfigError
+from vipr.flow.settings import FlowSettings
+from vipr.geometry import quaternion_normalize
+from vipr.inference import LATENCY_FRAMES, InputSettings, StreamingViPR
+from vipr.inference.command import csv_text, is_streaming, output_format, stream_poses, tum_text
+from vipr.inference.frames import decode_bgr, folder_frames, folder_images, resized_rgb, video_frames
+from vipr.inference.settings import data_settings, input_settings
+from vipr.models.apr import APRModule
+from vipr.models.rpr import RPRModule
+from vipr.nets.pe import PoseEstimationNet, pose_estimation_inputs
+
+# Small but not trivial: APR frames resized (64×48 → 53×40) and cropped, flow frames cropped.
+SHORT_SIDE, CROP = 40, 32
+FLOW = FlowSettings(backend="dis", options={"preset": "fast"}, short_side=None, crop=40)
+
+
+class NetPE(nn.Module):
+    """A PE with the PEModule contract, ``estimate(p, q, dp, dq) -> (p_t, q_t)``, on PoseEstimationNet."""
+
+    def __init__(self):
+        super().__init__()
+        self.network = PoseEstimationNet()
+
+    def estimate(self, p, q, dp, dq):
+        p_t, q_t = self.network(pose_estimation_inputs(p, q, dp, dq))
+        return p_t, quaternion_normalize(q_t)
+
+
+@pytest.fixture(scope="module")
+def datamodule(synthetic_root, tmp_path_factory) -> PoseDataModule:
+    module = PoseDataModule(root=str(synthetic_root), image_frames=[0, 1, 2], short_side=SHORT_SIDE, crop=CROP,
+                            batch_size=8, num_workers=0, validation="none", flow=FLOW,
+                            cache_dir=str(tmp_path_factory.mktemp("cache")))
+    module.setup("test")
+    return module
+
+
+@pytest.fixture(scope="module")
+def stages(datamodule):
+    torch.manual_seed(0)
+    apr = APRModule(head_width=64, dropout=0.0)
+    apr.set_statistics(datamodule.statistics)
+    return apr.eval(), RPRModule().eval(), NetPE().eval()
+
+
+@pytest.fixture(scope="module")
+def vipr(stages) -> StreamingViPR:
+    return StreamingViPR(*stages, InputSettings(SHORT_SIDE, CROP, FLOW))
+
+
+def test_decode_and_resize_give_load_rgb_bytes(synthetic_root):
+    path = next(synthetic_root.glob("*/seq-*/frame-000003.color.png"))
+    for short_side in (None, 40, 30):
+        assert torch.equal(resized_rgb(decode_bgr(path), short_side), load_rgb(path, short_side))
+
+
+@torch.inference_mode()
+def test_streaming_equals_the_window_computation(datamodule, stages, vipr):
+    """Each pose equals APR, RPR (zones from the flow cache) and PE run on that frame's window as training batches them."""
+    apr, rpr, pe = stages
+    sequence = datamodule.sequences["test"][0]
+    expected = {}
+    for batch in datamodule.test_dataloader():
+        p, q = apr(datamodule.augmentation(batch["images"], train=False))
+        dp, dq = rpr(batch["zones"])
+        p_t, q_t = pe.estimate(p, q, dp, dq)
+        for row, name in enumerate(batch["sequence"]):
+            if name == sequence.name:
+                expected[int(batch["start"][row]) + 1] = (p_t[row], q_t[row])
+
+    folder = sequence.images[0].parent
+    assert folder_images(folder) == list(sequence.images)
+    results = stream_poses(vipr, folder_frames(folder, fps=10.0))
+    assert [frame.index for frame, _ in results] == list(range(1, len(sequence) - LATENCY_FRAMES))
+    assert sorted(expected) == [frame.index for frame, _ in results]
+    for frame, pose in results:
+        torch.testing.assert_close(pose.position, expected[frame.index][0], rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(pose.quaternion, expected[frame.index][1], rtol=1e-4, atol=1e-4)
+    # Each frame went through the encoder once and each pair through the flow once.
+    assert vipr.frames_seen == len(sequence)
+
+
+def test_first_pose_comes_with_the_fourth_frame(vipr, synthetic_root):
+    frames = [decode_bgr(path) for path in sorted(synthetic_root.glob("*/seq-01/*.color.png"))[:5]]
+    vipr.reset()
+    poses = [vipr.push(frame) for frame in frames]
+    assert poses[:3] == [None, None, None]
+    assert [pose.frame for pose in poses[3:]] == [1, 2]
+    with pytest.raises(ValueError, match=r"\(H, W, 3\) uint8 BGR"):
+        vipr.push(frames[0].astype(np.float32))
+
+
+def test_outputs_tum_xyzw_and_csv_wxyz(vipr, synthetic_root, tmp_path):
+    folder = next(synthetic_root.glob("*/seq-01"))
+    results = stream_poses(vipr, folder_frames(folder, fps=10.0))
+    tum = [line.split() for line in tum_text(results).splitlines() if not line.startswith("#")]
+    csv = [line.split(",") for line in csv_text(results, "seq-01").splitlines()]
+    assert csv[0] == ["sequence", "frame", "x", "y", "z", "qw", "qx", "qy", "qz"]
+    assert len(tum) == len(csv) - 1 == len(results)
+    frame, pose = results[0]
+    w, x, y, z = pose.quaternion.tolist()
+    assert float(tum[0][0]) == pytest.approx(frame.index / 10.0)
+    assert [float(value) for value in tum[0][4:]] == pytest.approx([x, y, z, w], abs=1e-6)
+    assert csv[1][:2] == ["seq-01", str(frame.index)]
+    assert [float(value) for value in csv[1][5:]] == pytest.approx([w, x, y, z], abs=1e-5)
+    with pytest.raises(ConfigError, match=r"--out poses\.json: unknown suffix"):
+        output_format("poses.json")
+
+
+def test_video_gives_the_folder_poses_of_its_frames(vipr, synthetic_root, tmp_path):
+    """A lossless video of the frames (FFV1, else MJPG) streams like the folder."""
+    paths = sorted(next(synthetic_root.glob("*/seq-01")).glob("*.color.png"))[:8]
+    images = [decode_bgr(path) for path in paths]
+    height, width = images[0].shape[:2]
+    video = tmp_path / "drive.avi"
+    for codec in ("FFV1", "MJPG"):
+        writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*codec), 10.0, (width, height))
+        if writer.isOpened():
+            break
+    assert writer.isOpened(), "no video codec for the test video"
+    for image in images:
+        writer.write(image)
+    writer.release()
+    decoded = list(video_frames(video))
+    assert [frame.index for frame in decoded] == list(range(8))
+    assert decoded[2].timestamp == pytest.approx(0.2)
+    from_video = stream_poses(vipr, decoded)
+    assert [frame.index for frame, _ in from_video] == list(range(1, 6))
+    if codec == "FFV1":  # lossless: the very same poses
+        vipr.reset()
+        from_images = [pose for pose in (vipr.push(image) for image in images) if pose is not None]
+        for (_, video_pose), image_pose in zip(from_video, from_images):
+            torch.testing.assert_close(video_pose.position, image_pose.position)
+
+
+def test_settings_from_the_checkpoint_or_the_run_config(tmp_path):
+    run = tmp_path / "runs" / "rpr"
+    (run / "checkpoints").mkdir(parents=True)
+    rpr = RPRModule()
+    checkpoint = {"state_dict": rpr.state_dict(), "hyper_parameters": dict(rpr.hparams), "vipr_stage": "rpr"}
+    torch.save(checkpoint, run / "checkpoints" / "last.ckpt")
+    with pytest.raises(ConfigError, match=r"rpr_checkpoint .*last\.ckpt: .*config\.yaml"):
+        data_settings(run / "checkpoints" / "last.ckpt", key="rpr_checkpoint")
+    (run / "config.yaml").write_text("data:\n  class_path: vipr.data.datamodule.PoseDataModule\n  init_args:\n"
+                                     "    crop: 64\n    short_side: null\n"
+                                     "    flow: {backend: dis, options: {preset: medium}, crop: null}\n")
+    apr = tmp_path / "apr.ckpt"
+    torch.save({**checkpoint, "PoseDataModule": {"settings": {"short_side": 72, "crop": 64, "flow": None}}}, apr)
+    settings = input_settings(apr, run / "checkpoints" / "last.ckpt")
+    assert (settings.short_side, settings.crop) == (72, 64)
+    assert (settings.flow.backend, settings.flow.options, settings.flow.crop) == ("dis", {"preset": "medium"}, None)
+
+
+def test_predict_arguments_go_to_streaming_only_when_asked():
+    assert is_streaming(["--pe-checkpoint", "x.ckpt", "--images", "d", "--out", "p.tum"])
+    assert is_streaming(["--video=drive.avi"])
+    assert not is_streaming(["--config", "configs/apr_quickstart.yaml", "--ckpt_path", "last"])
+
+
+def test_predict_command_refuses_missing_inputs(tmp_path, capsys):
+    from vipr.cli import main
+
+    assert main(["predict", "--pe-checkpoint", str(tmp_path / "none.ckpt"), "--images", str(tmp_path / "nowhere"),
+                 "--out", str(tmp_path / "p.tum")]) == 2
+    assert "vipr: error: --images" in capsys.readouterr().err
+    assert main(["predict", "--pe-checkpoint", str(tmp_path / "none.ckpt"), "--images", str(tmp_path),
+                 "--out", str(tmp_path / "p.tum")]) == 2
+    assert "no image files" in capsys.readouterr().err
+    (tmp_path / "frame.png").write_bytes(b"")
+    assert main(["predict", "--pe-checkpoint", str(tmp_path / "none.ckpt"), "--images", str(tmp_path),
+                 "--out", str(tmp_path / "p.tum")]) == 2
+    assert "vipr: error: --pe-checkpoint" in capsys.readouterr().err
