@@ -38,6 +38,15 @@ class NetPE(nn.Module):
         return p_t, quaternion_normalize(q_t)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    """Batch-1 forwards with 2 intra-op threads stall for ~100 ms per layer when the shared cores are busy."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
 def datamodule(synthetic_root, tmp_path_factory) -> PoseDataModule:
     module = PoseDataModule(root=str(synthetic_root), image_frames=[0, 1, 2], short_side=SHORT_SIDE, crop=CROP,
@@ -182,3 +191,46 @@ def test_predict_command_refuses_missing_inputs(tmp_path, capsys):
     assert main(["predict", "--pe-checkpoint", str(tmp_path / "none.ckpt"), "--images", str(tmp_path),
                  "--out", str(tmp_path / "p.tum")]) == 2
     assert "vipr: error: --pe-checkpoint" in capsys.readouterr().err
+
+
+def stage_checkpoint(module, stage: str, settings: dict | None = None) -> dict:
+    """A stage checkpoint as ``vipr fit`` writes it (the parts :func:`load_stage` reads)."""
+    checkpoint = {"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams), "vipr_stage": stage}
+    if settings is not None:
+        checkpoint["PoseDataModule"] = {"settings": settings}
+    return checkpoint
+
+
+def write_stage_checkpoints(folder, datamodule, stages) -> dict:
+    """APR, RPR and a PEModule (its correction head randomised, so it is not the APR's pose) naming them."""
+    from vipr.models.pe import PEModule
+
+    apr, rpr, _ = stages
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = {stage: folder / f"{stage}.ckpt" for stage in ("apr", "rpr", "pe")}
+    settings = {"image_frames": [0, 1, 2], "short_side": SHORT_SIDE, "crop": CROP,
+                "flow": {"backend": FLOW.backend, "options": FLOW.options, "short_side": FLOW.short_side,
+                         "crop": FLOW.crop, "units": FLOW.units}}
+    torch.save(stage_checkpoint(apr, "apr", settings), paths["apr"])
+    torch.save(stage_checkpoint(rpr, "rpr", {**settings, "image_frames": []}), paths["rpr"])
+    torch.manual_seed(1)
+    pe = PEModule(apr_checkpoint=str(paths["apr"]), rpr_checkpoint=str(paths["rpr"]))
+    torch.nn.init.normal_(pe.network.head[-1].weight, std=0.1)
+    torch.save(stage_checkpoint(pe, "pe"), paths["pe"])
+    return paths
+
+
+def test_predict_command_writes_the_streaming_poses(datamodule, stages, synthetic_root, tmp_path):
+    from vipr.cli import main
+
+    paths = write_stage_checkpoints(tmp_path / "checkpoints", datamodule, stages)
+    folder = next(synthetic_root.glob("*/seq-01"))
+    assert main(["predict", "--pe-checkpoint", str(paths["pe"]), "--images", str(folder), "--fps", "10",
+                 "--out", str(tmp_path / "poses.tum"), "--out", str(tmp_path / "poses.csv")]) == 0
+    vipr = StreamingViPR.from_checkpoints(paths["pe"])
+    expected = stream_poses(vipr, folder_frames(folder, fps=10.0))
+    assert (tmp_path / "poses.tum").read_text() == tum_text(expected)
+    assert (tmp_path / "poses.csv").read_text() == csv_text(expected, "seq-01")
+    # The PE is wired in: its pose of t is not the APR's.
+    features = torch.stack(list(vipr.features))[None]
+    assert not torch.allclose(vipr.estimate()[0], vipr.heads(features)[0][:, 1])

@@ -85,9 +85,9 @@ def manifest(vipr: StreamingViPR, checkpoints: dict[str, str]) -> dict:
         "checkpoints": checkpoints,
         "preprocessing": {
             **settings,
-            "apr": "BGR decode; resize shorter side to short_side (cv2.INTER_AREA); RGB; centre crop crop×crop "
+            "apr_steps": "BGR decode; resize shorter side to short_side (cv2.INTER_AREA); RGB; centre crop crop×crop "
                    "(top-left ((H-crop)//2, (W-crop)//2)); /255 → apr_encoder (it normalises itself)",
-            "flow": "resize shorter side to flow.short_side (INTER_AREA); RGB; centre crop flow.crop; uint8 RGB → "
+            "flow_steps": "resize shorter side to flow.short_side (INTER_AREA); RGB; centre crop flow.crop; uint8 RGB → "
                     "backend; zone features: mean u, v over 16×16 area zones, u zones row-major then v zones, "
                     "(512,) per pair, in flow.units",
         },
@@ -105,7 +105,7 @@ def export(vipr: StreamingViPR, out: str | Path, checkpoints: dict[str, str] | N
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
     for name, program in export_programs(vipr).items():
-        temporary = out / f".{name}.pt2.partial"
+        temporary = out / f".partial-{name}.pt2"
         torch.export.save(program, temporary)
         paths[name] = out / f"{name}.pt2"
         atomic_write_bytes(paths[name], temporary.read_bytes())

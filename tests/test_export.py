@@ -1,0 +1,35 @@
+"""vipr export: the torch.export programs give the eager stages' outputs."""
+
+from __future__ import annotations
+
+import json
+
+import torch
+
+from test_inference import CROP, datamodule, one_torch_thread, stages, write_stage_checkpoints  # noqa: F401 (fixtures)
+from vipr.cli import main
+from vipr.inference import StreamingViPR
+from vipr.inference.export import MANIFEST, NAMES, example_inputs, load_programs, stage_modules
+
+
+def test_exported_programs_match_the_eager_stages(datamodule, stages, tmp_path):
+    paths = write_stage_checkpoints(tmp_path / "checkpoints", datamodule, stages)
+    out = tmp_path / "exported"
+    assert main(["export", "--pe-checkpoint", str(paths["pe"]), "--out", str(out)]) == 0
+    manifest = json.loads((out / MANIFEST).read_text())
+    assert manifest["preprocessing"]["crop"] == CROP and manifest["preprocessing"]["flow"]["backend"] == "dis"
+    assert manifest["latency_frames"] == 2 and set(manifest["programs"]) == set(NAMES)
+
+    vipr = StreamingViPR.from_checkpoints(paths["pe"])
+    programs, eager = load_programs(out), stage_modules(vipr)
+    torch.manual_seed(2)
+    for batch in (1, 3):  # the batch dimension is dynamic
+        inputs = example_inputs(vipr, batch)
+        for name in NAMES:
+            with torch.inference_mode():
+                expected, got = eager[name](*inputs[name]), programs[name](*inputs[name])
+            expected = expected if isinstance(expected, tuple) else (expected,)
+            got = got if isinstance(got, tuple) else (got,)
+            assert len(got) == len(expected)
+            for value, reference in zip(got, expected):
+                torch.testing.assert_close(value, reference, rtol=1e-5, atol=1e-5, msg=f"{name}, batch {batch}")
