@@ -24,6 +24,7 @@ opened or decoded.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Literal
 
@@ -35,6 +36,7 @@ from vipr.data.augmentation import WindowAugmentation
 from vipr.data.images import load_rgb
 from vipr.data.readers import Format, read_sequences
 from vipr.data.records import WINDOW_SIZE, Sequence, Window, make_windows
+from vipr.data.resumable import ResumableDataLoader, ResumableSampler, trainer_progress
 from vipr.data.statistics import TrainingStatistics, load_or_compute_statistics
 from vipr.errors import ConfigError, DataError
 from vipr.flow.backend import FlowBackend
@@ -156,6 +158,8 @@ class PoseDataModule(LightningDataModule):
         self.holdout_fraction = holdout_fraction
         self.stride = stride
         self.augment = augment
+        self.crop_scale = tuple(crop_scale)
+        self.color_jitter = color_jitter
         self.cache_dir = Path(cache_dir).expanduser() if cache_dir else self.root / ".vipr-cache"
         self.augmentation = WindowAugmentation(
             crop, scale=crop_scale, brightness=color_jitter, contrast=color_jitter, saturation=color_jitter,
@@ -202,19 +206,37 @@ class PoseDataModule(LightningDataModule):
             self.cache_dir.mkdir(parents=True, exist_ok=True)
             self.flow_backend = self.flow.build_backend()
             self.flow_cache = self.flow.build_cache(self.cache_dir / "flow", self.flow_backend)
-        sequences = [sequence for split in splits for sequence in self.sequences.get(split, [])]
-        for sequence in sequences:
-            for path in sequence.images:
-                self.flow_cache.index.digest(path)
-        self.flow_cache.flush()
+        trainer = self.trainer
+        distributed = trainer is not None and trainer.world_size > 1
+        first = trainer is None or trainer.is_global_zero
+        # Under DDP global rank 0 hashes the images first; the other ranks then find its rows
+        # in the index instead of hashing every image once per rank.
+        if first:
+            self._index_digests(splits)
+        if distributed:
+            trainer.strategy.barrier("vipr-image-index")
+        if not first:
+            self._index_digests(splits)
         if self.flow_backend.device_policy == "input":
             # A network backend computes on the trainer's device. Under DDP only global rank 0
             # fills the cache; the other ranks wait and then read the same entries.
-            trainer = self.trainer
-            if trainer is None or trainer.is_global_zero:
+            if first:
                 self.fill_flow_cache(splits, device=self._device())
-            if trainer is not None and trainer.world_size > 1:
-                trainer.strategy.barrier("vipr-flow-cache")
+        elif distributed:
+            # A CPU backend (DIS) normally fills the cache in the workers during epoch 1. Under
+            # DDP neighbouring windows, which share two of their three pairs, land on different
+            # ranks, so both would compute those pairs: instead each rank computes its share of
+            # the pairs here, before the first batch, and every pair is computed once.
+            self.fill_flow_cache(splits, shard=(trainer.global_rank, trainer.world_size), progress=first)
+        if distributed:
+            trainer.strategy.barrier("vipr-flow-cache")
+
+    def _index_digests(self, splits: list[str]) -> None:
+        for split in splits:
+            for sequence in self.sequences.get(split, []):
+                for path in sequence.images:
+                    self.flow_cache.index.digest(path)
+        self.flow_cache.flush()
 
     def _device(self) -> torch.device:
         trainer = self.trainer
@@ -229,11 +251,16 @@ class PoseDataModule(LightningDataModule):
                     pairs[pair] = None
         return list(pairs)
 
-    def fill_flow_cache(self, splits: list[str], device: torch.device | str = "cpu", progress: bool = True) -> dict:
-        """Compute every missing pair of ``splits`` (``vipr cache-flow``); returns the cache counters."""
+    def fill_flow_cache(self, splits: list[str], device: torch.device | str = "cpu", progress: bool = True,
+                        shard: tuple[int, int] = (0, 1)) -> dict:
+        """Compute every missing pair of ``splits`` (``vipr cache-flow``); returns the cache counters.
+
+        ``shard=(rank, count)`` computes only every ``count``-th pair from the ``rank``-th on.
+        """
         from tqdm import tqdm
 
-        pairs = self.flow_pairs(splits)
+        rank, count = shard
+        pairs = self.flow_pairs(splits)[rank::count]
         with tqdm(total=len(pairs), desc="flow cache", unit="pair", disable=not progress) as bar:
             def advance(done: int) -> None:
                 bar.update(done - bar.n)
@@ -257,10 +284,23 @@ class PoseDataModule(LightningDataModule):
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         dataset = WindowDataset(self.windows(split), self.image_frames, self.short_side, self.flow_cache,
                                 self.flow_backend)
-        return DataLoader(
+        trainer = self.trainer
+        if shuffle and (trainer is None or trainer.world_size == 1):
+            # Same order in a resumed run, also after a mid-epoch checkpoint (vipr.data.resumable);
+            # under DDP Lightning's DistributedSampler shuffles instead.
+            sampler = ResumableSampler(len(dataset), self.batch_size, torch.initial_seed(),
+                                       lambda: trainer_progress(self.trainer))
+            shuffle = False
+        else:
+            sampler = None
+        return ResumableDataLoader(
             dataset,
             batch_size=self.batch_size,
             shuffle=shuffle,
+            sampler=sampler,
+            # Its own generator: creating an iterator mid-epoch (a resumed run) then draws nothing
+            # from the global random state that augmentation and dropout use.
+            generator=torch.Generator().manual_seed(torch.initial_seed() % 2**63),
             num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
             pin_memory=torch.cuda.is_available(),
@@ -289,8 +329,23 @@ class PoseDataModule(LightningDataModule):
         return batch
 
     # -- checkpoint ------------------------------------------------------------------------
+    def settings(self) -> dict:
+        """What a stage's inputs depend on, as plain values: stored in every stage checkpoint so
+        that a later stage (PE, E2E, streaming inference) prepares frames exactly as training did."""
+        return {
+            "image_frames": list(self.image_frames),
+            "short_side": self.short_side,
+            "crop": self.crop,
+            "crop_scale": list(self.crop_scale),
+            "color_jitter": self.color_jitter,
+            "flow": dataclasses.asdict(self.flow) if self.flow is not None else None,
+        }
+
     def state_dict(self) -> dict:
-        return {"statistics": self.statistics.to_json()} if self.statistics is not None else {}
+        state = {"settings": self.settings()}
+        if self.statistics is not None:
+            state["statistics"] = self.statistics.to_json()
+        return state
 
     def load_state_dict(self, state_dict: dict) -> None:
         if "statistics" in state_dict:

@@ -1,0 +1,80 @@
+"""A training order that a resumed run repeats exactly, also from a mid-epoch checkpoint.
+
+A shuffled DataLoader draws each epoch's order from the global random state, which a resumed
+run does not have, and after a mid-epoch (SLURM hpc) checkpoint Lightning starts the epoch's
+iterator afresh, so the resumed run would see other windows than the uninterrupted one (Lightning
+warns "your dataloader is not resumable"). :class:`ResumableSampler` makes the order of epoch
+``e`` a function of ``(seed, e)`` only, and on a restart inside an epoch skips the batches the
+trainer has already completed (``fit_loop.epoch_loop.batch_progress``, which the checkpoint
+restores), so that steps K+1…N of a resumed run train on the same batches as in one run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+
+import torch
+from torch.utils.data import DataLoader, Sampler
+
+# Keeps the per-epoch seeds of neighbouring base seeds apart.
+_EPOCH_STRIDE = 1_000_003
+
+
+class ResumableSampler(Sampler[int]):
+    """Indices ``0…size-1`` in an order fixed by ``(seed, epoch)``, without the first ``done`` batches.
+
+    Args:
+        size: dataset length.
+        batch_size: the loader's batch size (to turn completed batches into skipped indices).
+        seed: base seed (the run's ``seed_everything``).
+        progress: ``() -> (epoch, completed batches of that epoch to skip)``, asked when an
+            epoch's iteration begins.
+        shuffle: False keeps the dataset order (only the skipping applies).
+    """
+
+    def __init__(self, size: int, batch_size: int, seed: int, progress: Callable[[], tuple[int, int]],
+                 shuffle: bool = True):
+        self.size = size
+        self.batch_size = batch_size
+        self.seed = seed
+        self.progress = progress
+        self.shuffle = shuffle
+
+    def __len__(self) -> int:
+        return self.size
+
+    def order(self, epoch: int) -> torch.Tensor:
+        """The ``(size,)`` index order of ``epoch``."""
+        if not self.shuffle:
+            return torch.arange(self.size)
+        generator = torch.Generator().manual_seed((self.seed + _EPOCH_STRIDE * epoch) % 2**63)
+        return torch.randperm(self.size, generator=generator)
+
+    def __iter__(self) -> Iterator[int]:
+        epoch, done = self.progress()
+        return iter(self.order(epoch)[done * self.batch_size:].tolist())
+
+
+class ResumableDataLoader(DataLoader):
+    """A DataLoader that Lightning treats as resumable (``state_dict``/``load_state_dict``).
+
+    Its position lives in the trainer's own loop progress (see :class:`ResumableSampler`), so
+    the state is empty; having the methods tells Lightning not to warn about mid-epoch resumes.
+    """
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        pass
+
+
+def trainer_progress(trainer) -> tuple[int, int]:
+    """``(epoch, completed batches to skip)`` of ``trainer``'s fit loop; ``(0, 0)`` without one."""
+    if trainer is None:
+        return 0, 0
+    loop = trainer.fit_loop
+    # Only the trainer's own training iteration resumes; another pass over the training data
+    # (the APR's batch-norm re-estimation during validation) starts at the epoch's beginning.
+    done = loop.epoch_loop.batch_progress.current.completed if loop.restarting and trainer.training else 0
+    return trainer.current_epoch, done

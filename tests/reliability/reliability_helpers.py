@@ -1,0 +1,115 @@
+"""Callbacks and configs the reliability tests put into real `vipr fit` runs (in-process or subprocesses)."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import torch
+import yaml
+from lightning.pytorch import Callback
+
+CONFIGS = Path(__file__).parents[2] / "configs"
+TESTS = Path(__file__).parents[1]
+HERE = Path(__file__).parent
+
+
+class StepRecorder(Callback):
+    """Appends ``{"step": global step after the update, "loss": float}`` per training batch to ``path`` (JSON lines)."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        loss = outputs["loss"] if isinstance(outputs, dict) else outputs
+        with open(self.path, "a") as handle:
+            handle.write(json.dumps({"step": trainer.global_step, "loss": float(loss)}) + "\n")
+            handle.flush()
+
+
+class SaveAt(Callback):
+    """Saves ``path`` at the end of the batch that makes global step ``step`` (where Lightning's SIGUSR1 handler would)."""
+
+    def __init__(self, step: int, path: str):
+        self.step, self.path = step, path
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if trainer.global_step == self.step:
+            trainer.save_checkpoint(self.path)
+
+
+class SignalGate(Callback):
+    """At global step ``step``: touch ``ready``, then wait (≤ 60 s) until an hpc checkpoint exists in the run folder.
+
+    The test sends SIGUSR1 when ``ready`` appears; Lightning's handler runs in the main thread
+    during the wait, so the hpc checkpoint is taken at exactly this step.
+    """
+
+    def __init__(self, step: int, ready: str):
+        self.step, self.ready = step, ready
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if trainer.global_step != self.step:
+            return
+        Path(self.ready).touch()
+        deadline = time.monotonic() + 60
+        while not list(Path(trainer.default_root_dir).glob("hpc_ckpt_*.ckpt")) and time.monotonic() < deadline:
+            time.sleep(0.02)
+
+
+class SlowSteps(Callback):
+    """Sleeps ``seconds`` after every batch (gives a killer time to land anywhere) and notes progress in ``marker``."""
+
+    def __init__(self, seconds: float, marker: str):
+        self.seconds, self.marker = seconds, marker
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        Path(self.marker).write_text(str(trainer.global_step))
+        time.sleep(self.seconds)
+
+
+def read_steps(path: Path) -> dict[int, float]:
+    """``{global step: loss}`` from a StepRecorder file (a later record of a step wins)."""
+    steps = {}
+    for line in Path(path).read_text().splitlines():
+        record = json.loads(line)
+        steps[record["step"]] = record["loss"]
+    return steps
+
+
+def callbacks_overlay(path: Path, *callbacks: tuple[str, dict]) -> Path:
+    """Write a config overlay that sets ``trainer.callbacks`` to these (class name in this module, init args)."""
+    entries = [{"class_path": f"reliability_helpers.{name}", "init_args": args} for name, args in callbacks]
+    path.write_text(yaml.safe_dump({"trainer": {"callbacks": entries}}))
+    return path
+
+
+def apr_args(root: Path, run: Path, *extra: str) -> list[str]:
+    """`vipr fit` arguments for a tiny APR on the synthetic data (5 steps an epoch, 2 epochs)."""
+    return ["--config", str(CONFIGS / "apr_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
+            "--data.root", str(root), "--data.short_side", "48", "--data.crop", "32", "--data.batch_size", "4",
+            "--data.cache_dir", str(run.parent / "cache"), "--model.head_width", "16", "--model.batchnorm_batches", "1",
+            "--trainer.limit_train_batches", "5", "--trainer.limit_val_batches", "1", "--trainer.max_epochs", "2",
+            "--trainer.logger", "false", "--trainer.default_root_dir", str(run), *extra]
+
+
+def rpr_args(root: Path, run: Path, *extra: str) -> list[str]:
+    """`vipr fit` arguments for the RPR (DIS flow) on the synthetic data (6 steps an epoch, 2 epochs)."""
+    return ["--config", str(CONFIGS / "rpr_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
+            "--data.root", str(root), "--data.batch_size", "8", "--data.cache_dir", str(run.parent / "cache"),
+            "--model.dropout", "0.1", "--trainer.limit_train_batches", "6", "--trainer.limit_val_batches", "1",
+            "--trainer.max_epochs", "2", "--trainer.logger", "false", "--trainer.default_root_dir", str(run), *extra]
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    return torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
+
+
+def subprocess_env(**extra: str) -> dict[str, str]:
+    """The environment for a `python -m vipr` child: these test helpers importable, 1 thread, no SLURM unless given."""
+    env = {key: value for key, value in os.environ.items() if not key.startswith("SLURM_")}
+    env.update({"PYTHONPATH": os.pathsep.join([str(HERE), str(TESTS)]), "OMP_NUM_THREADS": "1",
+                "JSONARGPARSE_DEPRECATION_WARNINGS": "off", **extra})
+    return env
