@@ -29,6 +29,7 @@ class PoseEvaluation:
         self.frames: list[torch.Tensor] = []
         self.predicted: list[torch.Tensor] = []
         self.truth: list[torch.Tensor] = []
+        self._gathered = False
 
     def __len__(self) -> int:
         return len(self.sequences)
@@ -36,25 +37,64 @@ class PoseEvaluation:
     def update(self, sequences: list[str], frames: torch.Tensor, p_hat: torch.Tensor, q_hat: torch.Tensor,
                p: torch.Tensor, q: torch.Tensor) -> None:
         """Add B frames: names ``(B,)``, frame indices ``(B,)``, poses ``(B, 3)`` and ``(B, 4)``."""
+        self._gathered = False
         self.sequences.extend(sequences)
         self.frames.append(frames.detach().cpu().long())
         q_unit = quaternion_hemisphere(quaternion_normalize(q_hat.detach().double()))
         self.predicted.append(torch.cat([p_hat.detach().double(), q_unit], -1).cpu())
         self.truth.append(torch.cat([p.detach().double(), q.detach().double()], -1).cpu())
 
+    def gather(self) -> None:
+        """Under DDP, collect every rank's frames on every rank (a collective: all ranks call it).
+
+        Each rank evaluates a share of the frames, and medians do not average across ranks, so
+        the summary needs all of them. DistributedSampler pads the shares to equal length by
+        repeating frames; those repeats are dropped, so every (sequence, frame) counts once, as
+        in a single process. Does nothing in a single process or once gathered.
+        """
+        if self._gathered or not torch.distributed.is_available() or not torch.distributed.is_initialized():
+            return
+        if torch.distributed.get_world_size() == 1:
+            return
+        local = (self.sequences, torch.cat(self.frames) if self.frames else torch.zeros(0, dtype=torch.long),
+                 torch.cat(self.predicted) if self.predicted else torch.zeros(0, 7, dtype=torch.float64),
+                 torch.cat(self.truth) if self.truth else torch.zeros(0, 7, dtype=torch.float64))
+        shares = [None] * torch.distributed.get_world_size()
+        torch.distributed.all_gather_object(shares, local)
+        seen, keep = set(), []
+        sequences = [name for share in shares for name in share[0]]
+        frames = torch.cat([share[1] for share in shares])
+        for row, key in enumerate(zip(sequences, frames.tolist())):
+            if key not in seen:
+                seen.add(key)
+                keep.append(row)
+        self.sequences = [sequences[row] for row in keep]
+        self.frames = [frames[keep]]
+        self.predicted = [torch.cat([share[2] for share in shares])[keep]]
+        self.truth = [torch.cat([share[3] for share in shares])[keep]]
+        self._gathered = True
+
+    @staticmethod
+    def is_writer() -> bool:
+        """Whether this process writes the artifacts: global rank 0 under DDP, else always."""
+        distributed = torch.distributed.is_available() and torch.distributed.is_initialized()
+        return not distributed or torch.distributed.get_rank() == 0
+
     def errors(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Position errors (m) and orientation errors (deg), ``(N,)`` each."""
+        self.gather()
         predicted, truth = torch.cat(self.predicted), torch.cat(self.truth)
         return (position_error(predicted[:, :3], truth[:, :3]),
                 orientation_error_deg(predicted[:, 3:], truth[:, 3:]))
 
     def summary(self) -> dict:
-        """The ``metrics.json`` dict (medians overall and per sequence)."""
+        """The ``metrics.json`` dict (medians overall and per sequence), over all ranks."""
         position, orientation = self.errors()
         return median_summary(position, orientation, self.sequences)
 
     def predictions_csv(self) -> str:
         """:attr:`columns` rows (``sequence,frame,x,y,z,qw,qx,qy,qz``), sorted by sequence and frame."""
+        self.gather()
         frames = torch.cat(self.frames).tolist()
         predicted = torch.cat(self.predicted).tolist()
         rows = sorted(zip(self.sequences, frames, predicted), key=lambda row: (row[0], row[1]))
@@ -69,6 +109,8 @@ class PoseEvaluation:
         """Write ``predictions/<split>.csv`` and ``metrics.json`` into ``run_dir``; return the metrics."""
         run_dir = Path(run_dir)
         metrics = {**self.summary(), "split": split, **(extra or {})}
-        atomic_write_text(run_dir / "predictions" / f"{split}.csv", self.predictions_csv())
-        atomic_write_json(run_dir / "metrics.json", metrics)
+        csv_text = self.predictions_csv()
+        if self.is_writer():
+            atomic_write_text(run_dir / "predictions" / f"{split}.csv", csv_text)
+            atomic_write_json(run_dir / "metrics.json", metrics)
         return metrics

@@ -33,6 +33,7 @@ class RelativeEvaluation(PoseEvaluation):
     columns = ("sequence", "frame", "dx", "dy", "dz", "dqw", "dqx", "dqy", "dqz")
 
     def summary(self) -> dict:
+        self.gather()
         predicted, truth = torch.cat(self.predicted), torch.cat(self.truth)
         axis_errors = (predicted[:, :3] - truth[:, :3]).abs()
         displacement = axis_errors.norm(dim=-1)
