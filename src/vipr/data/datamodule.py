@@ -25,6 +25,7 @@ opened or decoded.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Literal
 
@@ -36,6 +37,7 @@ from vipr.data.augmentation import WindowAugmentation
 from vipr.data.images import load_rgb
 from vipr.data.readers import Format, read_sequences
 from vipr.data.records import WINDOW_SIZE, Sequence, Window, make_windows
+from vipr.data.resumable import ResumableDataLoader, ResumableSampler, trainer_progress
 from vipr.data.statistics import TrainingStatistics, load_or_compute_statistics
 from vipr.errors import ConfigError, DataError
 from vipr.flow.backend import FlowBackend
@@ -157,6 +159,8 @@ class PoseDataModule(LightningDataModule):
         self.holdout_fraction = holdout_fraction
         self.stride = stride
         self.augment = augment
+        self.crop_scale = tuple(crop_scale)
+        self.color_jitter = color_jitter
         self.cache_dir = Path(cache_dir).expanduser() if cache_dir else self.root / ".vipr-cache"
         self.augmentation = WindowAugmentation(
             crop, scale=crop_scale, brightness=color_jitter, contrast=color_jitter, saturation=color_jitter,
@@ -281,10 +285,23 @@ class PoseDataModule(LightningDataModule):
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         dataset = WindowDataset(self.windows(split), self.image_frames, self.short_side, self.flow_cache,
                                 self.flow_backend)
-        return DataLoader(
+        trainer = self.trainer
+        if shuffle and (trainer is None or trainer.world_size == 1):
+            # Same order in a resumed run, also after a mid-epoch checkpoint (vipr.data.resumable);
+            # under DDP Lightning's DistributedSampler shuffles instead.
+            sampler = ResumableSampler(len(dataset), self.batch_size, torch.initial_seed(),
+                                       lambda: trainer_progress(self.trainer))
+            shuffle = False
+        else:
+            sampler = None
+        return ResumableDataLoader(
             dataset,
             batch_size=self.batch_size,
             shuffle=shuffle,
+            sampler=sampler,
+            # Its own generator: creating an iterator mid-epoch (a resumed run) then draws nothing
+            # from the global random state that augmentation and dropout use.
+            generator=torch.Generator().manual_seed(torch.initial_seed() % 2**63),
             num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
             pin_memory=torch.cuda.is_available(),
@@ -313,8 +330,23 @@ class PoseDataModule(LightningDataModule):
         return batch
 
     # -- checkpoint ------------------------------------------------------------------------
+    def settings(self) -> dict:
+        """What a stage's inputs depend on, as plain values: stored in every stage checkpoint so
+        that a later stage (PE, E2E, streaming inference) prepares frames exactly as training did."""
+        return {
+            "image_frames": list(self.image_frames),
+            "short_side": self.short_side,
+            "crop": self.crop,
+            "crop_scale": list(self.crop_scale),
+            "color_jitter": self.color_jitter,
+            "flow": dataclasses.asdict(self.flow) if self.flow is not None else None,
+        }
+
     def state_dict(self) -> dict:
-        return {"statistics": self.statistics.to_json()} if self.statistics is not None else {}
+        state = {"settings": self.settings()}
+        if self.statistics is not None:
+            state["statistics"] = self.statistics.to_json()
+        return state
 
     def load_state_dict(self, state_dict: dict) -> None:
         if "statistics" in state_dict:
