@@ -1,8 +1,14 @@
 """Shared fixtures: a tiny synthetic warehouse dataset, generated once per test session."""
 
+import os
 from pathlib import Path
 
 import pytest
+
+# No wandb run in the tests (starting an offline one takes about a second): one test in
+# tests/test_loggers.py turns it on to check the offline run. Set before any test starts a
+# `vipr` process, which inherits it.
+os.environ["WANDB_MODE"] = "disabled"
 
 from vipr.synth import synth
 

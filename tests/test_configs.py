@@ -7,7 +7,8 @@ import pytest
 from vipr.cli import run_lightning_cli
 
 CONFIGS = Path(__file__).parents[1] / "configs"
-STAGE_CONFIGS = sorted(path for path in CONFIGS.glob("*.yaml"))
+# sweep_*.yaml are sweep files (vipr sweep), checked in tests/test_sweep.py.
+STAGE_CONFIGS = sorted(path for path in CONFIGS.glob("*.yaml") if not path.name.startswith("sweep_"))
 OVERLAYS = sorted((CONFIGS / "overlays").glob("*.yaml"))
 
 

@@ -52,6 +52,8 @@ EXTRA_COMMANDS = {
                           raw_arguments=True),
     "export": Command("vipr.inference.export:export_command", "export the APR, RPR and PE networks (torch.export)",
                       raw_arguments=True),
+    "sweep": Command("vipr.sweep:sweep", "grid search over config values (local runs or one SLURM job array)",
+                     raw_arguments=True),
 }
 
 
@@ -92,14 +94,15 @@ def lightning_cli_class():
     fit), ``checkpoints/last.ckpt``, ``metrics.json`` and ``predictions/`` sit directly in it.
     Unless a logger is configured, a CSVLogger writes ``logs/<command>/version_N/metrics.csv``
     there, a new version per run, so that a resumed or test run never overwrites the metrics
-    of an earlier one.
+    of an earlier one, and a WandbLogger writes an offline run under ``wandb/`` (see
+    :mod:`vipr.loggers`; ``WANDB_MODE=disabled`` leaves it out).
     """
     from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
     from vipr.checkpointing import AtomicCheckpointIO, resolve_ckpt_path
-    from lightning.pytorch.loggers import CSVLogger
+    from vipr.loggers import RunImages, default_loggers
 
     class RunFolderSaveConfig(SaveConfigCallback):
         """Saves the resolved config of a fit as ``<run folder>/config.yaml`` (other commands:
@@ -127,9 +130,11 @@ def lightning_cli_class():
         def instantiate_trainer(self, **kwargs):
             trainer_config = self._get(self.config_init, "trainer", default={})
             root = Path(trainer_config.get("default_root_dir") or "runs/default")
-            if trainer_config.get("logger") in (None, True):
-                trainer_config["logger"] = CSVLogger(save_dir=root / "logs", name=self.subcommand or "run")
             callbacks = [self._get(self.config_init, key) for key in self._parser(self.subcommand).callback_keys]
+            if trainer_config.get("logger") in (None, True):
+                # CSV and wandb offline (vipr/loggers.py); the images callback logs the run's plots.
+                trainer_config["logger"] = default_loggers(root, self.subcommand or "run")
+                callbacks.append(RunImages())
             for callback in callbacks:
                 if isinstance(callback, ModelCheckpoint) and callback.dirpath is None:
                     callback.dirpath = str(root / "checkpoints")

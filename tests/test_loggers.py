@@ -1,0 +1,49 @@
+"""Default loggers: CSV always, wandb offline unless WANDB_MODE=disabled; a config's logger wins."""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+from lightning.pytorch.loggers import CSVLogger, WandbLogger
+
+from vipr.cli import main, run_lightning_cli
+from vipr.loggers import default_loggers
+
+CONFIGS = Path(__file__).parents[1] / "configs"
+
+
+def test_wandb_offline_run_with_group_and_the_run_folder_images(synthetic_root, tmp_path, monkeypatch):
+    import wandb
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_RUN_GROUP", "sweep-group-1")
+    run = tmp_path / "run"
+    run.mkdir()
+    cv2.imwrite(str(run / "trajectory.png"), np.full((16, 24, 3), 200, np.uint8))
+    try:
+        assert main(["fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"), "--config",
+                     str(CONFIGS / "overlays" / "debug.yaml"), "--data.root", str(synthetic_root),
+                     "--data.cache_dir", str(tmp_path / "cache"), "--trainer.default_root_dir", str(run)]) == 0
+    finally:
+        wandb.finish()
+    (offline,) = (run / "wandb").glob("offline-run-*")
+    assert b"sweep-group-1" in next(offline.glob("run-*.wandb")).read_bytes()
+    assert list((offline / "files" / "media" / "images").rglob("trajectory_*.png"))
+    assert (run / "logs" / "fit" / "version_0" / "metrics.csv").is_file()
+
+
+def test_wandb_disabled_leaves_csv_only(tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+    (logger,) = default_loggers(tmp_path, "fit")
+    assert isinstance(logger, CSVLogger) and Path(logger.log_dir).parent == tmp_path / "logs" / "fit"
+
+
+def test_a_configured_logger_replaces_the_defaults(tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    cli = run_lightning_cli(["--config", str(CONFIGS / "rpr_quickstart.yaml"), "--trainer.default_root_dir",
+                             str(tmp_path), "--trainer.logger", "lightning.pytorch.loggers.CSVLogger",
+                             "--trainer.logger.save_dir", str(tmp_path / "csv")], run=False)
+    assert [type(logger) for logger in cli.trainer.loggers] == [CSVLogger]
+    defaults = run_lightning_cli(["--config", str(CONFIGS / "rpr_quickstart.yaml"), "--trainer.default_root_dir",
+                                  str(tmp_path)], run=False)
+    assert [type(logger) for logger in defaults.trainer.loggers] == [CSVLogger, WandbLogger]
