@@ -75,8 +75,20 @@ def test_decode_and_resize_give_load_rgb_bytes(synthetic_root):
         assert torch.equal(resized_rgb(decode_bgr(path), short_side), load_rgb(path, short_side))
 
 
+def test_encoder_input_is_the_evaluation_crop(vipr, synthetic_root):
+    from vipr.data.augmentation import WindowAugmentation
+
+    path = next(synthetic_root.glob("*/seq-*/frame-000003.color.png"))
+    for short_side, crop in ((40, 32), (37, 33), (48, 48)):
+        vipr.settings = InputSettings(short_side, crop, FLOW)
+        expected = WindowAugmentation(crop)(load_rgb(path, short_side)[None, None], train=False)[0]
+        assert torch.equal(vipr.encoder_input(decode_bgr(path)), expected)
+    vipr.settings = InputSettings(SHORT_SIDE, CROP, FLOW)
+
+
+@pytest.mark.parametrize("overlap", [True, False], ids=["overlap", "sequential"])
 @torch.inference_mode()
-def test_streaming_equals_the_window_computation(datamodule, stages, vipr):
+def test_streaming_equals_the_window_computation(datamodule, stages, overlap):
     """Each pose equals APR, RPR (zones from the flow cache) and PE run on that frame's window as training batches them."""
     apr, rpr, pe = stages
     sequence = datamodule.sequences["test"][0]
@@ -91,6 +103,7 @@ def test_streaming_equals_the_window_computation(datamodule, stages, vipr):
 
     folder = sequence.images[0].parent
     assert folder_images(folder) == list(sequence.images)
+    vipr = StreamingViPR(*stages, InputSettings(SHORT_SIDE, CROP, FLOW), overlap=overlap)
     results = stream_poses(vipr, folder_frames(folder, fps=10.0))
     assert [frame.index for frame, _ in results] == list(range(1, len(sequence) - LATENCY_FRAMES))
     assert sorted(expected) == [frame.index for frame, _ in results]

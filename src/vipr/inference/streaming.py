@@ -24,13 +24,13 @@ fills (:meth:`vipr.flow.cache.FlowCache.zone_features_from_files`).
 from __future__ import annotations
 
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from vipr.data.augmentation import WindowAugmentation
 from vipr.errors import ConfigError
 from vipr.flow.backend import FlowBackend
 from vipr.flow.preprocessing import FlowPreprocessing
@@ -65,6 +65,8 @@ class StreamingViPR:
         settings: how training prepared their inputs (:func:`vipr.inference.settings.input_settings`).
         device: where the networks run; a CPU flow backend (DIS) computes on the host.
         flow_backend: built from ``settings.flow`` when None.
+        overlap: compute the new pair's flow and the window's heads, RPR and PE in a second
+            thread while the new frame's encoder forward runs (same numbers, see :meth:`push`).
 
     Example::
 
@@ -76,26 +78,28 @@ class StreamingViPR:
     """
 
     def __init__(self, apr, rpr, pe, settings: InputSettings, *, device: str | torch.device = "cpu",
-                 flow_backend: FlowBackend | None = None):
+                 flow_backend: FlowBackend | None = None, overlap: bool = True):
         if getattr(apr.hparams, "frames", 3) != 3:
             raise ConfigError(f"ViPR needs the 3-frame APR (t-1, t, t+1), got an APR with frames={apr.hparams.frames}")
         self.device = torch.device(device)
         self.settings = settings
+        self.modules = (apr, rpr, pe)  # the stage modules, e.g. for vipr.inference.window
         self.encoder = EncoderStage(apr).to(self.device).eval()
         self.heads = HeadsStage(apr).to(self.device).eval()
         self.rpr = RPRStage(rpr).to(self.device).eval()
         self.pe = PEStage(pe).to(self.device).eval()
-        self.crop = WindowAugmentation(settings.crop)
         self.flow_backend = flow_backend if flow_backend is not None else settings.flow.build_backend()
         self.flow_device = self.device if self.flow_backend.device_policy == "input" else torch.device("cpu")
         self.flow_backend.to(self.flow_device)
         self.flow_preprocessing = FlowPreprocessing(settings.flow.short_side, settings.flow.crop)
+        # One worker: the flow backend (an OpenCV object for DIS) is only ever used from it.
+        self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vipr-flow") if overlap else None
         self.reset()
 
     @classmethod
     def from_checkpoints(cls, pe_checkpoint: str | Path, apr_checkpoint: str | Path | None = None,
                          rpr_checkpoint: str | Path | None = None, *, device: str | torch.device = "cpu",
-                         flow_weights: str | None = None) -> "StreamingViPR":
+                         flow_weights: str | None = None, overlap: bool = True) -> "StreamingViPR":
         """Load the three stages; the APR and RPR paths default to the PE's ``apr_checkpoint`` and
         ``rpr_checkpoint`` hyper-parameters (the checkpoints it was trained on).
 
@@ -113,7 +117,7 @@ class StreamingViPR:
         if flow_weights is not None:
             settings = InputSettings(settings.short_side, settings.crop,
                                      type(settings.flow)(**{**settings.flow.__dict__, "weights": flow_weights}))
-        return cls(apr, rpr, pe, settings, device=device)
+        return cls(apr, rpr, pe, settings, device=device, overlap=overlap)
 
     def reset(self) -> None:
         """Forget the stream (start of a new sequence)."""
@@ -124,9 +128,20 @@ class StreamingViPR:
 
     # -- the pieces of one step (also timed one by one in benchmarks/latency.py) -----------
     def encoder_input(self, bgr: np.ndarray) -> torch.Tensor:
-        """``(1, 3, crop, crop)`` float in [0, 1] on the device: resized, converted, centre-cropped."""
-        image = resized_rgb(bgr, self.settings.short_side).to(self.device)
-        return self.crop(image[None, None], train=False)[0]
+        """``(1, 3, crop, crop)`` float in [0, 1] on the device: resized, converted, centre-cropped.
+
+        The crop is ``WindowAugmentation(train=False)``'s (kornia's CenterCrop, top-left corner
+        ``((H - crop) // 2, (W - crop) // 2)``, bit-identical, pinned by tests/test_inference.py)
+        done by slicing: kornia's general warp path costs ~0.5 ms a frame here.
+        """
+        image = resized_rgb(bgr, self.settings.short_side)
+        crop = self.settings.crop
+        height, width = image.shape[-2:]
+        if height < crop or width < crop:
+            raise ValueError(f"frame {width}×{height} after resizing to short side {self.settings.short_side} "
+                             f"is smaller than the APR crop {crop}")
+        top, left = (height - crop) // 2, (width - crop) // 2
+        return image[None, :, top:top + crop, left:left + crop].to(self.device).float().div_(255.0)
 
     def flow_input(self, bgr: np.ndarray) -> torch.Tensor:
         """``(1, 3, h, w)`` uint8 RGB for the flow backend, prepared as the flow cache prepares files."""
@@ -144,12 +159,27 @@ class StreamingViPR:
         dp, dq = self.rpr(torch.stack(list(self.zones))[None])
         return self.pe(p, q, dp, dq)
 
+    def _flow_and_estimate(self, index: int, flow_frame: torch.Tensor) -> StreamingPose | None:
+        """The new pair's zone features, then the window ending at frame ``index`` if it is complete."""
+        with torch.inference_mode():
+            if self.previous_flow_frame is not None:
+                self.zones.append(self.pair_zones(self.previous_flow_frame, flow_frame))
+            self.previous_flow_frame = flow_frame
+            if len(self.features) < 3 or len(self.zones) < 3:
+                return None
+            # Window index-3 … index: APR on frames index-3 … index-1 (buffered), RPR on its pairs.
+            p_t, q_t = self.estimate()
+            return StreamingPose(index - LATENCY_FRAMES, p_t[0].float().cpu(), q_t[0].float().cpu())
+
     @torch.inference_mode()
     def push(self, bgr: np.ndarray) -> StreamingPose | None:
         """Take the next frame ``(H, W, 3)`` uint8 BGR; return the pose of the frame two back, or None.
 
-        The features of frame n-1 are the APR input of the window ending at frame n (t+2 = n);
-        frame n's own features wait in the buffer for the next two windows.
+        The window ending at frame n (t+2 = n) needs the features of frames n-3 … n-1, all
+        buffered, and the new pair's flow; frame n's own features are for the next two windows.
+        So the flow and the window's heads, RPR and PE do not wait for frame n's encoder forward:
+        with ``overlap`` they run in a second thread while it runs (OpenCV and torch release the
+        GIL), and the pose is ready when both are.
         """
         if not isinstance(bgr, np.ndarray) or bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
             shape = getattr(bgr, "shape", type(bgr).__name__)
@@ -157,13 +187,19 @@ class StreamingViPR:
         index = self.frames_seen
         self.frames_seen += 1
         flow_frame = self.flow_input(bgr)
-        if self.previous_flow_frame is not None:
-            self.zones.append(self.pair_zones(self.previous_flow_frame, flow_frame))
-        self.previous_flow_frame = flow_frame
-        result = None
-        if len(self.features) == 3 and len(self.zones) == 3:
-            # Window index-3 … index: APR on frames index-3 … index-1 (buffered), RPR on its pairs.
-            p_t, q_t = self.estimate()
-            result = StreamingPose(index - LATENCY_FRAMES, p_t[0].float().cpu(), q_t[0].float().cpu())
-        self.features.append(self.encoder(self.encoder_input(bgr))[0])
+        image = self.encoder_input(bgr)
+        if self.executor is None:
+            result = self._flow_and_estimate(index, flow_frame)
+            features = self.encoder(image)[0]
+        else:
+            pending = self.executor.submit(self._flow_and_estimate, index, flow_frame)
+            features = self.encoder(image)[0]
+            result = pending.result()
+        self.features.append(features)
         return result
+
+    def close(self) -> None:
+        """Stop the overlap thread (also at exit)."""
+        if self.executor is not None:
+            self.executor.shutdown()
+            self.executor = None
