@@ -224,3 +224,26 @@ def resolve_ckpt_path(trainer, command: str, ckpt_path: str | None) -> str | Non
         raise ConfigError(f"running under SLURM with no --ckpt_path, Lightning would {command} the mid-training "
                           f"checkpoint {hpc}; pass --ckpt_path (e.g. {root / 'checkpoints' / 'last.ckpt'} or that file)")
     return ckpt_path
+
+
+def check_checkpoint_stage(ckpt_path: str | Path, model_config) -> None:
+    """ConfigError unless ``ckpt_path`` is a readable weights-only checkpoint of the configured model's stage.
+
+    ``model_config`` is the ``model`` section of the parsed config (``class_path`` + ``init_args``);
+    a model class without a ``stage`` (not a vipr stage) is not checked beyond the load.
+    """
+    import importlib
+
+    checkpoint = load_weights_only(ckpt_path)
+    class_path = model_config.get("class_path") if model_config is not None else None
+    if not class_path:
+        return
+    module_name, _, class_name = class_path.rpartition(".")
+    try:
+        stage = getattr(getattr(importlib.import_module(module_name), class_name), "stage", "")
+    except (ImportError, AttributeError):
+        return  # jsonargparse reports a bad class_path itself
+    found = checkpoint.get("vipr_stage")
+    if stage and found != stage:
+        raise ConfigError(f"ckpt_path {ckpt_path}: a {found or 'non-vipr'} checkpoint, expected a {stage} checkpoint "
+                          "(each stage resumes only from its own run folder)")

@@ -101,7 +101,7 @@ def lightning_cli_class():
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
-    from vipr.checkpointing import AtomicCheckpointIO, resolve_ckpt_path
+    from vipr.checkpointing import AtomicCheckpointIO, check_checkpoint_stage, resolve_ckpt_path
     from vipr.loggers import RunImages, default_loggers
 
     class RunFolderSaveConfig(SaveConfigCallback):
@@ -148,6 +148,17 @@ def lightning_cli_class():
                 trainer_config["plugins"] = [*plugins, AtomicCheckpointIO()]
             # Lightning's own instantiate_trainer, with the callback list decided above.
             return self._instantiate_trainer({**trainer_config, **kwargs}, callbacks)
+
+        def _parse_ckpt_path(self) -> None:
+            # Lightning reads an explicit ckpt_path here (weights-only) and replaces the configured
+            # model class and arguments by the checkpoint's own: a fit of the APR given an RPR
+            # checkpoint would silently train an RPR. Refuse another stage's checkpoint first,
+            # and a missing, pickled or unreadable file with a one-line error.
+            subcommand = self.config.get("subcommand")
+            ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
+            if ckpt_path is not None and ckpt_path not in ("last", "best", "hpc"):
+                check_checkpoint_stage(ckpt_path, self.config[subcommand].get("model"))
+            super()._parse_ckpt_path()
 
         def _prepare_subcommand_kwargs(self, subcommand: str) -> dict:
             kwargs = super()._prepare_subcommand_kwargs(subcommand)
