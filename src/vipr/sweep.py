@@ -207,11 +207,15 @@ def run_local(sweep: Sweep, out: Path, vipr: list[str] | None = None) -> int:
         if (run / DONE).exists():
             print(f"[{point.index + 1}/{len(points)}] {point.name}: finished, skipped", flush=True)
             continue
-        print(f"[{point.index + 1}/{len(points)}] {point.name}: "
-              f"{'resuming' if (run / 'checkpoints').exists() else 'fit'}", flush=True)
+        # Without a checkpoint, --ckpt_path last would only make Lightning warn.
+        resume = run.is_dir() and any(run.rglob("*.ckpt"))
+        print(f"[{point.index + 1}/{len(points)}] {point.name}: {'resuming' if resume else 'fit'}", flush=True)
         env = {**os.environ, **point_environment(sweep, point)}
         started = time.monotonic()
-        commands = [sweep.fit_command(point, run)]
+        fit = sweep.fit_command(point, run)
+        if not resume:
+            fit.remove("--ckpt_path=last")
+        commands = [fit]
         if sweep.test:
             commands.append(sweep.test_command(point, run))
         for command in commands:
