@@ -113,3 +113,58 @@ def subprocess_env(**extra: str) -> dict[str, str]:
     env.update({"PYTHONPATH": os.pathsep.join([str(HERE), str(TESTS)]), "OMP_NUM_THREADS": "1",
                 "JSONARGPARSE_DEPRECATION_WARNINGS": "off", **extra})
     return env
+
+
+class TinyStage:
+    """Placeholder replaced below (keeps the import of vipr.models.stage lazy for `vipr --help` speed)."""
+
+
+def _tiny_stage():
+    from vipr.models.stage import StageModule
+
+    class TinyStageModule(StageModule):
+        """A vipr stage (``stage = "tiny"``) of three dense layers: fast steps, multi-megabyte checkpoints.
+
+        ``nan_at_step``/``inf_grad_at_step``: make the loss NaN, or one gradient infinite, at that global step.
+        """
+
+        stage = "tiny"
+
+        def __init__(self, width: int = 512, learning_rate: float = 1e-3, nan_at_step: int = -1,
+                     inf_grad_at_step: int = -1):
+            super().__init__()
+            self.save_hyperparameters()
+            self.net = torch.nn.Sequential(torch.nn.Linear(3, width), torch.nn.Tanh(), torch.nn.Linear(width, width),
+                                           torch.nn.Tanh(), torch.nn.Linear(width, 1))
+
+        def training_step(self, batch, batch_index):
+            (x,) = batch
+            loss = self.net(x).pow(2).mean()
+            if self.global_step == self.hparams.nan_at_step:
+                loss = loss * float("nan")
+            if self.global_step == self.hparams.inf_grad_at_step:
+                self.net[0].bias.register_hook(lambda grad: grad * float("inf"))
+            return loss
+
+        def configure_optimizers(self):
+            return torch.optim.Adam(self.parameters(), lr=self.hparams.learning_rate)
+
+    TinyStageModule.__name__ = TinyStageModule.__qualname__ = "TinyStage"
+    TinyStageModule.__module__ = __name__
+    return TinyStageModule
+
+
+TinyStage = _tiny_stage()  # noqa: F811
+
+
+def tiny_config(path: Path, run: Path, **model: object) -> Path:
+    """A `vipr fit` config of TinyStage on tests/tiny_lightning.TinyData, checkpointing every step."""
+    config = {
+        "trainer": {"accelerator": "cpu", "max_epochs": 1000, "max_steps": 40, "logger": False,
+                    "enable_progress_bar": False, "enable_model_summary": False, "default_root_dir": str(run)},
+        "checkpoint": {"every_n_train_steps": 1},
+        "model": {"class_path": "reliability_helpers.TinyStage", "init_args": dict(model)},
+        "data": {"class_path": "tiny_lightning.TinyData", "init_args": {"size": 32}},
+    }
+    path.write_text(yaml.safe_dump(config))
+    return path
