@@ -168,3 +168,15 @@ def tiny_config(path: Path, run: Path, **model: object) -> Path:
     }
     path.write_text(yaml.safe_dump(config))
     return path
+
+
+class PoisonWeights(Callback):
+    """Writes a NaN into the first weight after global step ``step`` (an overflow the gradients did not show)."""
+
+    def __init__(self, step: int):
+        self.step = step
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if trainer.global_step == self.step:
+            with torch.no_grad():
+                next(pl_module.parameters()).view(-1)[0] = float("nan")
