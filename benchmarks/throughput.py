@@ -1,16 +1,26 @@
 """Training throughput per stage on this machine (prints figures, asserts nothing).
 
-    python benchmarks/throughput.py [--quick] [--device cpu|cuda]
+    python benchmarks/throughput.py [--quick] [--device cpu|cuda] [--data data/quickstart]
 
 APR: training steps of the time-distributed GoogLeNet (3 frames per sample) at the quickstart
 crop (64²) and at the paper's 224², on random tensors held in memory (the network's own cost).
-RPR: training steps on zone features (3 × 512 per sample). Writes benchmarks/results/throughput.json.
+RPR: training steps on zone features (3 × 512 per sample). PE: training steps of the PEModule
+on cached stage predictions (p, q, Δp, Δq of 3 frames, built in memory).
+With ``--data`` (default data/quickstart when it exists):
+
+* ``pipeline_efficiency``: APR training samples/s through the real PoseDataModule loader
+  (workers decode and resize, augmentation on the device) ÷ samples/s of the same steps on the
+  same final tensors held in memory (goal ≥ 0.8), with where the rest of the time went;
+* ``cache_speedup``: the RPR loader's epoch 1 (DIS flow, cache filled) ÷ epoch 2 (cache only).
+
+Writes benchmarks/results/throughput.json (throughput_cuda.json with --device cuda).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -21,14 +31,22 @@ from vipr.models.apr import APRModule
 from vipr.models.rpr import RPRModule
 
 
-def time_steps(step, warmup: int, repeats: int) -> float:
+def synchronize(device: str) -> None:
+    """Wait for queued CUDA kernels, so that a wall-clock reading covers the work."""
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize()
+
+
+def time_steps(step, warmup: int, repeats: int, device: str = "cpu") -> float:
     """Seconds per call of ``step`` after ``warmup`` calls (median of ``repeats``)."""
     for _ in range(warmup):
         step()
     times = []
     for _ in range(repeats):
+        synchronize(device)
         start = time.perf_counter()
         step()
+        synchronize(device)
         times.append(time.perf_counter() - start)
     return sorted(times)[len(times) // 2]
 
@@ -50,6 +68,85 @@ def apr_batch(batch_size: int, crop: int, device: str) -> dict:
         "sequence": ["s"] * batch_size,
         "start": torch.zeros(batch_size, dtype=torch.long, device=device),
     }
+
+
+def pe_batch(batch_size: int, device: str) -> dict:
+    """PEModule inputs as its training step takes them from the cached stage predictions."""
+    unit = lambda *shape: torch.nn.functional.normalize(torch.randn(*shape, device=device), dim=-1)  # noqa: E731
+    return {"p": 5.0 + torch.randn(batch_size, 3, 3, device=device), "q": unit(batch_size, 3, 4),
+            "dp": 0.1 * torch.randn(batch_size, 3, 3, device=device), "dq": unit(batch_size, 3, 4),
+            "positions": 5.0 + torch.randn(batch_size, 3, device=device), "quaternions": unit(batch_size, 4)}
+
+
+def pe_step(model, optimizer, batch: dict):
+    from vipr.geometry import pose_loss
+
+    def step():
+        p_hat, q_hat = model.estimate(batch["p"], batch["q"], batch["dp"], batch["dq"])
+        loss = pose_loss(p_hat, q_hat, batch["positions"], batch["quaternions"], alpha=1.0, beta=1.0)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    return step
+
+
+def apr_pipeline(root: Path, device: str, batches: int, num_workers: int) -> dict:
+    """APR training steps through the real PoseDataModule loader against the same steps on the same
+    final (augmented) tensors held in memory; the quickstart settings (configs/apr_quickstart.yaml)."""
+    import tempfile
+
+    from vipr.data.datamodule import PoseDataModule
+
+    with tempfile.TemporaryDirectory() as cache_dir:
+        datamodule = PoseDataModule(root=str(root), short_side=72, crop=64, batch_size=16, num_workers=num_workers,
+                                    cache_dir=cache_dir)
+        datamodule.setup("fit")
+        model = APRModule().to(device).train()
+        optimizer = model.configure_optimizers()
+        held, waits, augments, steps = [], [], [], []
+        loader = iter(datamodule.train_dataloader())
+        next(loader)  # worker start-up is paid once per run (persistent workers), not per batch
+        synchronize(device)
+        start = time.perf_counter()
+        for _ in range(batches):
+            tick = time.perf_counter()
+            batch = next(loader)
+            batch = {key: value.to(device) if torch.is_tensor(value) else value for key, value in batch.items()}
+            tock = time.perf_counter()
+            # What PoseDataModule.on_after_batch_transfer does during training.
+            batch["images"] = datamodule.augmentation(batch["images"], train=True)
+            synchronize(device)
+            augmented = time.perf_counter()
+            apr_step(model, optimizer, batch)()
+            synchronize(device)
+            waits.append(tock - tick)
+            augments.append(augmented - tock)
+            steps.append(time.perf_counter() - augmented)
+            held.append(batch)
+        real = time.perf_counter() - start
+        samples = sum(len(batch["sequence"]) for batch in held)
+        synchronize(device)
+        start = time.perf_counter()
+        for batch in held:
+            apr_step(model, optimizer, batch)()
+        synchronize(device)
+        memory = time.perf_counter() - start
+    result = {
+        "apr_loader_samples_per_s": samples / real,
+        "apr_memory_samples_per_s": samples / memory,
+        "pipeline_efficiency": memory / real,
+        "pipeline_loader_wait_s_per_batch": sum(waits) / batches,
+        "pipeline_augmentation_s_per_batch": sum(augments) / batches,
+        "pipeline_step_s_per_batch": sum(steps) / batches,
+        "pipeline_batches": batches,
+        "pipeline_workers": num_workers,
+    }
+    print(f"APR through the PoseDataModule over {root} (crop 64², batch 16, {num_workers} workers, {batches} batches): "
+          f"{result['apr_loader_samples_per_s']:.1f} samples/s vs {result['apr_memory_samples_per_s']:.1f} in memory, "
+          f"pipeline_efficiency {result['pipeline_efficiency']:.2f} (per batch: waiting for the loader "
+          f"{1000 * result['pipeline_loader_wait_s_per_batch']:.0f} ms, augmentation "
+          f"{1000 * result['pipeline_augmentation_s_per_batch']:.0f} ms, step {1000 * result['pipeline_step_s_per_batch']:.0f} ms)")
+    return result
 
 
 def rpr_cache_epochs(root: Path) -> dict:
@@ -74,7 +171,7 @@ def rpr_cache_epochs(root: Path) -> dict:
             epochs.append(time.perf_counter() - start)
     print(f"RPR loader over {root} ({windows} windows, 2 workers): setup (index) {setup_seconds:.2f} s, "
           f"epoch 1 (DIS + cache fill) {epochs[0]:.2f} s, epoch 2 (cache only) {epochs[1]:.2f} s, "
-          f"ratio {epochs[0] / epochs[1]:.1f}")
+          f"cache_speedup {epochs[0] / epochs[1]:.1f} (goal ≥ 10)")
     return {"rpr_setup_s": setup_seconds, "rpr_epoch1_s": epochs[0], "rpr_epoch2_s": epochs[1],
             "cache_speedup": epochs[0] / epochs[1], "rpr_windows": windows}
 
@@ -83,18 +180,28 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--data", type=Path, default=None,
-                        help="a dataset (e.g. data/quickstart) for the RPR epoch-1 vs epoch-2 cache timing")
+    default_data = Path("data/quickstart")
+    parser.add_argument("--data", type=Path, default=default_data if default_data.is_dir() else None,
+                        help="a dataset (default data/quickstart when it exists) for pipeline_efficiency and "
+                             "the RPR epoch-1 vs epoch-2 cache timing")
+    parser.add_argument("--workers", type=int, default=2, help="DataLoader workers for pipeline_efficiency")
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     repeats = 3 if args.quick else 6
-    results = {"machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
-                          f"{torch.get_num_threads()} torch threads, device {args.device}",
-               "torch": torch.__version__}
+    device = torch.device(args.device)
+    results = {"machine": f"{platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+                          f"{torch.get_num_threads()} torch threads, device {args.device}"
+                          + (f" ({torch.cuda.get_device_name(device)})" if device.type == "cuda" else ""),
+               "torch": torch.__version__, "load_average": os.getloadavg(), "quick": args.quick}
+    print(f"{results['machine']}, load average {results['load_average'][0]:.2f}")
 
     for crop, batch_size in ((64, 16), (224, 8 if args.device == "cpu" else 32)):
         model = APRModule().to(args.device).train()
         optimizer = model.configure_optimizers()
-        seconds = time_steps(apr_step(model, optimizer, apr_batch(batch_size, crop, args.device)), 1, repeats)
+        seconds = time_steps(apr_step(model, optimizer, apr_batch(batch_size, crop, args.device)), 1, repeats,
+                             args.device)
         results[f"apr_train_samples_per_s_{crop}"] = batch_size / seconds
         results[f"apr_train_frames_per_s_{crop}"] = 3 * batch_size / seconds
         print(f"APR train, crop {crop}², batch {batch_size}: {batch_size / seconds:.1f} samples/s "
@@ -106,14 +213,25 @@ def main() -> None:
     batch = {"zones": torch.randn(batch_size, 3, 512, device=args.device),
              "positions": torch.randn(batch_size, 4, 3, device=args.device) * 0.1,
              "quaternions": torch.nn.functional.normalize(torch.randn(batch_size, 4, 4, device=args.device), dim=-1)}
-    seconds = time_steps(apr_step(model, optimizer, batch), 3, repeats * 5)
+    seconds = time_steps(apr_step(model, optimizer, batch), 3, repeats * 5, args.device)
     results["rpr_train_samples_per_s"] = batch_size / seconds
     print(f"RPR train from zone features, batch {batch_size}: {batch_size / seconds:.0f} samples/s")
 
+    from vipr.models.pe import PEModule
+
+    # The checkpoint paths are only read in setup, when the PE computes its inputs; here they are in memory.
+    model = PEModule(apr_checkpoint="in-memory", rpr_checkpoint="in-memory").to(args.device).train()
+    optimizer = model.configure_optimizers()
+    seconds = time_steps(pe_step(model, optimizer, pe_batch(batch_size, args.device)), 3, repeats * 5, args.device)
+    results["pe_train_samples_per_s"] = batch_size / seconds
+    print(f"PE train from cached predictions (3 × 14 per sample), batch {batch_size}: {batch_size / seconds:.0f} samples/s")
+
     if args.data is not None:
+        results.update(apr_pipeline(args.data, args.device, 6 if args.quick else 16, args.workers))
         results.update(rpr_cache_epochs(args.data))
 
-    out = Path(__file__).parent / "results" / "throughput.json"
+    name = "throughput_cuda" if device.type == "cuda" else "throughput"
+    out = Path(__file__).parent / "results" / f"{name}.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {out}")

@@ -19,6 +19,7 @@ def test_exported_programs_match_the_eager_stages(datamodule, stages, tmp_path):
     manifest = json.loads((out / MANIFEST).read_text())
     assert manifest["preprocessing"]["crop"] == CROP and manifest["preprocessing"]["flow"]["backend"] == "dis"
     assert manifest["latency_frames"] == 2 and set(manifest["programs"]) == set(NAMES)
+    assert manifest["checkpoints"] == {"pe": str(paths["pe"]), "apr": str(paths["apr"]), "rpr": str(paths["rpr"])}
 
     vipr = StreamingViPR.from_checkpoints(paths["pe"])
     programs, eager = load_programs(out), stage_modules(vipr)

@@ -131,6 +131,5 @@ def export_command(args: list[str]) -> None:
     options = parser.parse_args(args)
     vipr = StreamingViPR.from_checkpoints(options.pe_checkpoint, options.apr_checkpoint, options.rpr_checkpoint,
                                           device=options.device)
-    paths = export(vipr, options.out, {"pe": options.pe_checkpoint, "apr": options.apr_checkpoint or "",
-                                       "rpr": options.rpr_checkpoint or ""})
+    paths = export(vipr, options.out, vipr.checkpoints)
     print(f"vipr export: {', '.join(str(path) for path in paths.values())} and {Path(options.out) / MANIFEST}")

@@ -84,6 +84,7 @@ class StreamingViPR:
         self.device = torch.device(device)
         self.settings = settings
         self.modules = (apr, rpr, pe)  # the stage modules, e.g. for vipr.inference.window
+        self.checkpoints: dict[str, str] = {}  # where they came from (set by from_checkpoints)
         self.encoder = EncoderStage(apr).to(self.device).eval()
         self.heads = HeadsStage(apr).to(self.device).eval()
         self.rpr = RPRStage(rpr).to(self.device).eval()
@@ -117,7 +118,9 @@ class StreamingViPR:
         if flow_weights is not None:
             settings = InputSettings(settings.short_side, settings.crop,
                                      type(settings.flow)(**{**settings.flow.__dict__, "weights": flow_weights}))
-        return cls(apr, rpr, pe, settings, device=device, overlap=overlap)
+        vipr = cls(apr, rpr, pe, settings, device=device, overlap=overlap)
+        vipr.checkpoints = {"pe": str(pe_checkpoint), "apr": str(apr_checkpoint), "rpr": str(rpr_checkpoint)}
+        return vipr
 
     def reset(self) -> None:
         """Forget the stream (start of a new sequence)."""
