@@ -81,16 +81,19 @@ def test_second_epoch_opens_no_image(synthetic_root, tmp_path, monkeypatch):
 def test_fit_resume_in_a_new_folder_and_test(synthetic_root, tmp_path, monkeypatch):
     args = ["--config", str(CONFIGS / "rpr_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
             "--data.root", str(synthetic_root), "--data.cache_dir", str(tmp_path / "cache"),
-            "--trainer.limit_train_batches", "4"]
+            # Batches of 32: the first epoch covers every window, so every pair is cached (epoch 2 of
+            # a resumed run sees another order than epoch 1, as an uninterrupted run does).
+            "--data.batch_size", "32", "--trainer.limit_train_batches", "4"]
     assert main(["fit", *args, "--trainer.default_root_dir", str(tmp_path / "first")]) == 0
     checkpoint = tmp_path / "first" / "checkpoints" / "last.ckpt"
     assert torch.load(checkpoint, weights_only=True)["vipr_stage"] == "rpr"
+    first_steps = torch.load(checkpoint, weights_only=True)["global_step"]
     with record_image_opens(monkeypatch) as opened:
         code = main(["fit", *args, "--trainer.default_root_dir", str(tmp_path / "second"),
                      "--trainer.max_epochs", "2", "--ckpt_path", str(checkpoint)])
     assert code == 0 and opened == []
-    # Resumed, not restarted: the second run went on from the first run's 4 steps.
-    assert torch.load(tmp_path / "second" / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 8
+    # Resumed, not restarted: the second run went on from the first run's steps.
+    assert torch.load(tmp_path / "second" / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 2 * first_steps
     assert main(["test", *args, "--trainer.default_root_dir", str(tmp_path / "second"),
                  "--ckpt_path", str(tmp_path / "second" / "checkpoints" / "last.ckpt")]) == 0
     metrics = json.loads((tmp_path / "second" / "metrics.json").read_text())

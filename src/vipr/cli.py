@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from vipr.errors import ViprError
+from vipr.errors import ConfigError, ViprError
 
 # Applied before any --config: what every stage shares.
 DEFAULTS = Path(__file__).with_name("defaults.yaml")
@@ -50,6 +50,10 @@ EXTRA_COMMANDS = {
     "synth": Command("vipr.synth:synth", "generate a synthetic warehouse dataset (7-Scenes layout)"),
     "cache-flow": Command("vipr.flow.command:cache_flow", "fill the flow cache of a config ahead of training",
                           raw_arguments=True),
+    "pipeline": Command("vipr.pipeline:command", "the main job: data, APR, RPR, PE and baselines, then the report",
+                        raw_arguments=True),
+    "report": Command("vipr.report:command", "rebuild the paper's Table 1 from tested run folders",
+                      raw_arguments=True),
     "export": Command("vipr.inference.export:export_command", "export the APR, RPR and PE networks (torch.export)",
                       raw_arguments=True),
     "sweep": Command("vipr.sweep:sweep", "grid search over config values (local runs or one SLURM job array)",
@@ -99,7 +103,7 @@ def lightning_cli_class():
     """
     from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
     from lightning.pytorch.callbacks import ModelCheckpoint
-    from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
+    from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 
     from vipr.checkpointing import AtomicCheckpointIO, check_checkpoint_stage, resolve_ckpt_path
     from vipr.loggers import RunImages, default_loggers
@@ -117,6 +121,15 @@ def lightning_cli_class():
                 self.parser.save(self.config, str(folder / self.config_filename), skip_none=False,
                                  overwrite=True, multifile=self.multifile)
             self.already_saved = True
+
+    class ViprArgumentParser(LightningArgumentParser):
+        """Parse errors as one :class:`ConfigError` line naming the key (no usage block, no traceback)."""
+
+        def error(self, message: str, ex: Exception | None = None):
+            if not self.exit_on_error:
+                return super().error(message, ex)
+            raise ConfigError(f"{condensed_parse_error(message)} (`{self.prog.replace(' [options]', '')} --help` "
+                              "lists the options)")
 
     class ViprCLI(LightningCLI):
         def add_arguments_to_parser(self, parser) -> None:
@@ -167,7 +180,16 @@ def lightning_cli_class():
                 kwargs["ckpt_path"] = resolve_ckpt_path(self.trainer, subcommand, kwargs["ckpt_path"])
             return kwargs
 
+    ViprCLI.parser_class_default = ViprArgumentParser
     return ViprCLI, RunFolderSaveConfig
+
+
+def condensed_parse_error(message: str) -> str:
+    """jsonargparse's multi-line type errors as one line: the key, what was expected, the value given."""
+    noise = ("Does not validate against any of the", "Subtypes:", "Errors:", "Expected a <class 'NoneType'>",
+             "Given value type:")
+    lines = [line.strip().lstrip("- ").strip() for line in message.splitlines()]
+    return "; ".join(line for line in lines if line and not line.startswith(noise)).replace(":;", ":")
 
 
 def run_lightning_cli(args: list[str] | None, run: bool = True):
@@ -188,6 +210,7 @@ def run_lightning_cli(args: list[str] | None, run: bool = True):
         LightningModule,
         LightningDataModule,
         save_config_callback=save_config_class,
+        parser_class=cli_class.parser_class_default,
         subclass_mode_model=True,
         subclass_mode_data=True,
         args=args,
