@@ -245,5 +245,6 @@ def check_checkpoint_stage(ckpt_path: str | Path, model_config) -> None:
         return  # jsonargparse reports a bad class_path itself
     found = checkpoint.get("vipr_stage")
     if stage and found != stage:
-        raise ConfigError(f"ckpt_path {ckpt_path}: a {found or 'non-vipr'} checkpoint, expected a {stage} checkpoint "
+        origin = f"of the {found} stage" if found else "of no vipr stage"
+        raise ConfigError(f"ckpt_path {ckpt_path}: a checkpoint {origin}, expected one of the {stage} stage "
                           "(each stage resumes only from its own run folder)")

@@ -101,7 +101,7 @@ def test_stage_mismatch_and_slurm_test_without_ckpt_path_are_refused(synthetic_r
     capsys.readouterr()
     assert main(["fit", *apr_args(synthetic_root, tmp_path / "apr"), "--ckpt_path", str(last)]) == 2
     error = capsys.readouterr().err.strip().splitlines()[-1]
-    assert error == (f"vipr: error: ckpt_path {last}: a rpr checkpoint, expected a apr checkpoint "
+    assert error == (f"vipr: error: ckpt_path {last}: a checkpoint of the rpr stage, expected one of the apr stage "
                      "(each stage resumes only from its own run folder)")
     # On SLURM with an hpc checkpoint and no --ckpt_path, Lightning would test that checkpoint.
     hpc = rpr / "hpc_ckpt_3.ckpt"
@@ -113,7 +113,7 @@ def test_stage_mismatch_and_slurm_test_without_ckpt_path_are_refused(synthetic_r
     assert f"Lightning would test the mid-training checkpoint {hpc}; pass --ckpt_path" in error
     # …and an APR fit into that folder refuses the RPR checkpoint Lightning picks there by itself.
     assert main(["fit", *apr_args(synthetic_root, rpr)]) == 2
-    assert f"ckpt_path {hpc}: a rpr checkpoint, expected a apr checkpoint" in capsys.readouterr().err
+    assert f"ckpt_path {hpc}: a checkpoint of the rpr stage, expected one of the apr stage" in capsys.readouterr().err
 
 
 def test_last_means_the_newest_of_last_and_hpc(tmp_path, monkeypatch):

@@ -11,6 +11,7 @@ import random
 
 import numpy as np
 import torch
+import torch
 from lightning.pytorch import LightningModule
 
 from vipr.errors import ConfigError
@@ -18,6 +19,15 @@ from vipr.errors import ConfigError
 
 class StageModule(LightningModule):
     stage: str = ""
+    # Intra-op threads when training on the CPU; None leaves torch's default (one per core).
+    # The RPR and PE networks are so small that more threads cost more than they save: a PE
+    # step took 19 ms with one thread and 265 ms with two on a busy 2-core machine.
+    cpu_threads: int | None = None
+
+    def setup(self, stage: str) -> None:
+        trainer = self._trainer
+        if self.cpu_threads and trainer is not None and trainer.strategy.root_device.type == "cpu":
+            torch.set_num_threads(self.cpu_threads)
 
     def _evaluate(self, batch: dict, prefix: str) -> None:
         raise NotImplementedError
@@ -48,8 +58,9 @@ class StageModule(LightningModule):
         if found != self.stage:
             trainer = self._trainer
             path = getattr(trainer, "ckpt_path", None) if trainer is not None else None
-            raise ConfigError(f"ckpt_path {path or '(checkpoint)'}: a {found or 'non-vipr'} checkpoint, expected a "
-                              f"{self.stage} checkpoint (each stage resumes only from its own run folder)")
+            origin = f"of the {found} stage" if found else "of no vipr stage"
+            raise ConfigError(f"ckpt_path {path or '(checkpoint)'}: a checkpoint {origin}, expected one of the "
+                              f"{self.stage} stage (each stage resumes only from its own run folder)")
         trainer = self._trainer
         if "vipr_rng" in checkpoint and trainer is not None and trainer.state.fn == "fit":
             set_rng_state(checkpoint["vipr_rng"])
