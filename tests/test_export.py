@@ -21,6 +21,8 @@ def test_exported_programs_match_the_eager_stages(datamodule, stages, tmp_path):
     assert manifest["latency_frames"] == 2 and set(manifest["programs"]) == set(NAMES)
     assert manifest["checkpoints"] == {"pe": str(paths["pe"]), "apr": str(paths["apr"]), "rpr": str(paths["rpr"])}
 
+    # Each program holds its own stage's weights only (the heads' file has no encoder in it).
+    assert (out / "apr_heads.pt2").stat().st_size < (out / "apr_encoder.pt2").stat().st_size
     vipr = StreamingViPR.from_checkpoints(paths["pe"])
     programs, eager = load_programs(out), stage_modules(vipr)
     torch.manual_seed(2)

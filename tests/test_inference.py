@@ -247,3 +247,18 @@ def test_predict_command_writes_the_streaming_poses(datamodule, stages, syntheti
     # The PE is wired in: its pose of t is not the APR's.
     features = torch.stack(list(vipr.features))[None]
     assert not torch.allclose(vipr.estimate()[0], vipr.heads(features)[0][:, 1])
+
+
+@pytest.mark.parametrize("temporal", ["none", "lstm"])
+def test_heads_stage_is_the_apr_forward_after_the_encoder(temporal):
+    from vipr.inference.stages import EncoderStage, HeadsStage
+
+    torch.manual_seed(3)
+    apr = APRModule(head_width=32, temporal=temporal, lstm_hidden=16).eval()
+    apr.position_mean.copy_(torch.tensor([4.0, -2.0, 1.5]))
+    apr.position_scale.fill_(2.5)
+    images = torch.rand(2, 3, 3, 32, 32)
+    with torch.inference_mode():
+        features = EncoderStage(apr)(images.flatten(0, 1)).view(2, 3, -1)
+        for got, expected in zip(HeadsStage(apr)(features), apr(images)):
+            torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)

@@ -37,12 +37,20 @@ class HeadsStage(nn.Module):
 
     def __init__(self, apr: nn.Module):
         super().__init__()
-        self.network = apr.network
+        # The heads (and the APR+LSTM's temporal LSTM) only, not the encoder: an exported program
+        # keeps every parameter of the module it was exported from.
+        self.temporal = apr.network.temporal
+        self.heads = apr.network.heads
         self.register_buffer("position_mean", apr.position_mean.detach().clone())
         self.register_buffer("position_scale", apr.position_scale.detach().clone())
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        p, q = self.network.regress(features)
+        # AbsolutePoseNet.regress, step for step.
+        if self.temporal is not None:
+            features, _ = self.temporal(features)
+        poses = [head(features[:, index]) for index, head in enumerate(self.heads)]
+        p = torch.stack([p for p, _ in poses], dim=1)
+        q = torch.stack([q for _, q in poses], dim=1)
         return self.position_mean + self.position_scale * p, q
 
 
