@@ -17,7 +17,7 @@ machine slows all three alike):
 Without ``--pe-checkpoint`` the networks are untrained modules of the configured sizes (timing
 needs no trained weights): ``quickstart`` = APR crop 64² from 72-pixel short sides, DIS medium on
 whole 160×120 frames (configs/*_quickstart.yaml); ``paper`` = crop 224² from 256, FlowNet2-S
-(random weights) on 224² crops. Writes benchmarks/results/latency[_paper].json.
+(random weights) on 224² crops. Writes benchmarks/results/latency[_paper|_trained][_cuda][_no_overlap].json.
 """
 
 from __future__ import annotations
@@ -158,7 +158,7 @@ def main() -> None:
           f"PE {results['pe_ms']:.2f})")
     print(f"naive per window    {naive:.2f} ms  ({naive / per_frame:.2f}× streaming)")
     print(f"streaming_ratio     {results['streaming_ratio']:.3f}  (goal ≤ 1.15); pose of frame t output when t+2 arrives")
-    name = "latency" if args.size == "quickstart" or args.pe_checkpoint else f"latency_{args.size}"
+    name = "latency_trained" if args.pe_checkpoint else "latency" if args.size == "quickstart" else f"latency_{args.size}"
     if device.type == "cuda":
         name += "_cuda"
     if not overlap:
