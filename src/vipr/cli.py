@@ -162,6 +162,19 @@ def lightning_cli_class():
             # Lightning's own instantiate_trainer, with the callback list decided above.
             return self._instantiate_trainer({**trainer_config, **kwargs}, callbacks)
 
+        def instantiate_classes(self) -> None:
+            # jsonargparse wraps an error raised in a model's or data module's __init__ (a
+            # ConfigError naming the bad value) into a ValueError about union subtypes; show ours.
+            try:
+                super().instantiate_classes()
+            except (ValueError, TypeError) as error:
+                cause = error.__cause__
+                while cause is not None and not isinstance(cause, ViprError):
+                    cause = cause.__cause__
+                if cause is None:
+                    raise
+                raise cause from None
+
         def _parse_ckpt_path(self) -> None:
             # Lightning reads an explicit ckpt_path here (weights-only) and replaces the configured
             # model class and arguments by the checkpoint's own: a fit of the APR given an RPR
@@ -184,10 +197,40 @@ def lightning_cli_class():
     return ViprCLI, RunFolderSaveConfig
 
 
+def check_config_files(args: list[str]) -> None:
+    """ConfigError naming the file, line and problem for a ``--config`` file that is not safe YAML.
+
+    jsonargparse's own message names neither the file nor, for python tags, that they are refused
+    on purpose. yaml.safe_load constructs no Python objects, so reading a file here runs nothing.
+    """
+    import yaml
+
+    for index, arg in enumerate(args):
+        if arg in ("-c", "--config") and index + 1 < len(args):
+            path = Path(args[index + 1])
+        elif arg.startswith("--config="):
+            path = Path(arg.split("=", 1)[1])
+        else:
+            continue
+        if not path.is_file():
+            continue  # jsonargparse names a missing file (or parses an inline config) itself
+        try:
+            yaml.safe_load(path.read_text())
+        except yaml.YAMLError as error:
+            mark = getattr(error, "problem_mark", None)
+            where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark is not None else str(path)
+            problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+            if "python/" in str(error):
+                problem = f"{problem} (python tags are refused: configs hold plain values only)"
+            raise ConfigError(f"--config {where}: not a plain YAML config: {problem}") from None
+        except (OSError, UnicodeDecodeError) as error:
+            raise ConfigError(f"--config {path}: cannot read it ({error})") from None
+
+
 def condensed_parse_error(message: str) -> str:
     """jsonargparse's multi-line type errors as one line: the key, what was expected, the value given."""
     noise = ("Does not validate against any of the", "Subtypes:", "Errors:", "Expected a <class 'NoneType'>",
-             "Given value type:")
+             "Given value type:", "Given value: Namespace(")
     lines = [line.strip().lstrip("- ").strip() for line in message.splitlines()]
     return "; ".join(line for line in lines if line and not line.startswith(noise)).replace(":;", ":")
 
@@ -240,6 +283,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args[0] == "predict" and streaming_predict(args[1:]):
             pass
         elif args[0] in LIGHTNING_COMMANDS:
+            check_config_files(args[1:])
             run_lightning_cli(None if argv is None else args)
         else:
             print(f"vipr: error: unknown command {args[0]!r}; expected one of "

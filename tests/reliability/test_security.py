@@ -97,7 +97,8 @@ def test_yaml_python_tags_are_refused(tmp_path, capsys, tagged):
     assert main(["fit", "--config", str(config), "--config", str(evil)]) == 2
     error = capsys.readouterr().err
     last = error.strip().splitlines()[-1]
-    assert last.startswith("vipr: error: ") and "python/" in last and "Traceback" not in error
+    assert last.startswith(f"vipr: error: --config {evil}:") and "python tags are refused" in last
+    assert "Traceback" not in error
     assert not marker.exists()
 
 
