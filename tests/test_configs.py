@@ -8,7 +8,10 @@ from vipr.cli import run_lightning_cli
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 # sweep_*.yaml are sweep files (vipr sweep), checked in tests/test_sweep.py.
-STAGE_CONFIGS = sorted(path for path in CONFIGS.glob("*.yaml") if not path.name.startswith("sweep_"))
+# Pipeline configs (vipr pipeline) have a top-level `stages` key; they are checked below.
+PIPELINE_CONFIGS = sorted(path for path in CONFIGS.glob("*.yaml") if "\nstages:" in path.read_text())
+STAGE_CONFIGS = sorted(path for path in CONFIGS.glob("*.yaml")
+                       if not path.name.startswith("sweep_") and path not in PIPELINE_CONFIGS)
 OVERLAYS = sorted((CONFIGS / "overlays").glob("*.yaml"))
 
 
@@ -32,3 +35,12 @@ def test_stage_config_instantiates(config, tmp_path):
 def test_overlay_composes_with_a_stage(overlay, tmp_path):
     cli = instantiate(CONFIGS / "apr_quickstart.yaml", overlay, tmp_path=tmp_path)
     assert cli.trainer.max_epochs >= 1
+
+
+@pytest.mark.parametrize("config", PIPELINE_CONFIGS, ids=lambda path: path.stem)
+def test_pipeline_config_reads(config, monkeypatch):
+    from vipr.pipeline import read_config
+
+    monkeypatch.chdir(CONFIGS.parent)
+    settings = read_config(config)
+    assert {"apr", "rpr", "pe"} <= set(settings.stages)

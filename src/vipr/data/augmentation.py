@@ -1,8 +1,16 @@
 """On-device augmentation and crops of APR input windows (kornia), one code path for CPU and GPU.
 
-Training: a random resized crop and colour jitter whose random parameters are the same for all
-frames of one sample (so the frames of a window stay consistent, as camera images of one
-moment would) and differ across samples. Evaluation: a centre crop.
+Training: the evaluation's centre crop, jittered by a small random shift and zoom (PoseNet's
+random crops), and colour jitter; the random parameters are the same for all frames of one
+sample (so the frames of a window stay consistent, as camera images of one moment would) and
+differ across samples. Evaluation: a centre crop.
+
+Why not a random *resized* crop over most of the image: a pose regressor learns what a view
+at a pose looks like. Training on crops that cover 60–100 % of the image, squeezed to a square,
+while evaluating on the 59 % centre square of a 4:3 frame shows the network wider and distorted
+views in training than in testing, and large zooms look like forward motion (label noise on
+the position). On the quickstart data that left the APR near the mean position (3.2 m median
+error on its own training frames).
 """
 
 from __future__ import annotations
@@ -17,24 +25,31 @@ class WindowAugmentation(nn.Module):
 
     Args:
         crop: side of the square crop (paper: 224).
-        scale: range of the crop's area as a fraction of the image (training).
-        ratio: range of the crop's aspect ratio before it is resized to a square (training).
+        scale: range of the random zoom applied before the centre crop (training); 1 keeps the
+            evaluation crop's field of view, 1.1 narrows it by 10 %.
+        shift: largest random shift of the crop, as a fraction of the image size (training).
         brightness, contrast, saturation, hue: colour jitter strengths (training); 0 disables.
     """
 
     def __init__(
         self,
         crop: int = 224,
-        scale: tuple[float, float] = (0.6, 1.0),
-        ratio: tuple[float, float] = (0.75, 1.333),
+        scale: tuple[float, float] = (1.0, 1.1),
+        shift: float = 0.03,
         brightness: float = 0.3,
         contrast: float = 0.3,
         saturation: float = 0.3,
         hue: float = 0.02,
     ):
         super().__init__()
+        if not 0 < scale[0] <= scale[1]:
+            raise ValueError(f"scale must be an increasing range of positive zooms, got {scale}")
         self.crop = crop
-        steps = [K.RandomResizedCrop((crop, crop), scale=scale, ratio=ratio)]
+        steps = []
+        if scale != (1.0, 1.0) or shift > 0:
+            steps.append(K.RandomAffine(degrees=0.0, translate=(shift, shift), scale=tuple(scale), p=1.0,
+                                        padding_mode="border"))
+        steps.append(K.CenterCrop((crop, crop)))
         if max(brightness, contrast, saturation, hue) > 0:
             steps.append(K.ColorJitter(brightness, contrast, saturation, hue, p=1.0))
         # same_on_frame: one parameter set per sample, shared by its T frames (NOTES.md, kornia).

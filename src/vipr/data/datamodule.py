@@ -35,9 +35,10 @@ from torch.utils.data import DataLoader, Dataset
 
 from vipr.data.augmentation import WindowAugmentation
 from vipr.data.images import load_rgb
-from vipr.data.readers import Format, read_sequences
+from vipr.data.readers import Format
 from vipr.data.records import WINDOW_SIZE, Sequence, Window, make_windows
 from vipr.data.resumable import ResumableDataLoader, ResumableSampler, trainer_progress
+from vipr.data.validation import read_validated
 from vipr.data.statistics import TrainingStatistics, load_or_compute_statistics
 from vipr.errors import ConfigError, DataError
 from vipr.flow.backend import FlowBackend
@@ -115,10 +116,15 @@ class PoseDataModule(LightningDataModule):
         holdout_fraction: fraction of each training sequence held out with ``validation=holdout``.
         stride: frames between the starts of consecutive training windows.
         augment: random resized crops and colour jitter during training (else centre crops).
-        crop_scale: area range of the random crops.
+        crop_scale: random zoom range before the centre crop in training (1: the evaluation
+            crop's field of view; see :mod:`vipr.data.augmentation`).
+        crop_shift: largest random shift of the training crop, as a fraction of the image size.
         color_jitter: strength of brightness, contrast and saturation jitter.
         cache_dir: where statistics and flow are cached; default ``<root>/.vipr-cache``.
         flow: the flow section (backend, weights, preprocessing); None for stages without flow.
+        validate: start-up check of every frame and pose (:mod:`vipr.data.validation`): ``quick``
+            (file signatures and end markers, pose values, frame gaps; no decoding), ``decode``
+            (also decodes every image) or ``off``. Every bad file is listed in one error.
     """
 
     def __init__(
@@ -135,10 +141,12 @@ class PoseDataModule(LightningDataModule):
         holdout_fraction: float = 0.1,
         stride: int = 1,
         augment: bool = True,
-        crop_scale: tuple[float, float] = (0.6, 1.0),
+        crop_scale: tuple[float, float] = (1.0, 1.1),
+        crop_shift: float = 0.03,
         color_jitter: float = 0.3,
         cache_dir: str | None = None,
         flow: FlowSettings | None = None,
+        validate: Literal["quick", "decode", "off"] = "quick",
     ):
         super().__init__()
         if any(not 0 <= index < WINDOW_SIZE for index in image_frames):
@@ -160,15 +168,17 @@ class PoseDataModule(LightningDataModule):
         self.stride = stride
         self.augment = augment
         self.crop_scale = tuple(crop_scale)
+        self.crop_shift = crop_shift
         self.color_jitter = color_jitter
         self.cache_dir = Path(cache_dir).expanduser() if cache_dir else self.root / ".vipr-cache"
         self.augmentation = WindowAugmentation(
-            crop, scale=crop_scale, brightness=color_jitter, contrast=color_jitter, saturation=color_jitter,
+            crop, scale=tuple(crop_scale), shift=crop_shift, brightness=color_jitter, contrast=color_jitter, saturation=color_jitter,
             hue=min(color_jitter, 0.1) / 5,
         )
         self.statistics: TrainingStatistics | None = None
         self.sequences: dict[str, list[Sequence]] = {}
         self.flow = flow
+        self.validate = validate
         self.flow_backend: FlowBackend | None = None
         self.flow_cache: FlowCache | None = None
 
@@ -176,7 +186,7 @@ class PoseDataModule(LightningDataModule):
     def _read(self, split: Literal["train", "test"]) -> list[Sequence]:
         if not self.root.is_dir():
             raise DataError(f"data.root {self.root}: no such folder (generate one with `vipr synth --out {self.root}`)")
-        return read_sequences(self.root, self.format, split, self.scenes)
+        return read_validated(self.root, self.format, split, self.scenes, self.validate)
 
     def setup(self, stage: str) -> None:
         if stage in ("fit", "validate") and "train" not in self.sequences:
@@ -338,6 +348,7 @@ class PoseDataModule(LightningDataModule):
             "short_side": self.short_side,
             "crop": self.crop,
             "crop_scale": list(self.crop_scale),
+            "crop_shift": self.crop_shift,
             "color_jitter": self.color_jitter,
             "flow": dataclasses.asdict(self.flow) if self.flow is not None else None,
         }

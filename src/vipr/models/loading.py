@@ -53,6 +53,16 @@ def read_checkpoint(path: str | Path, *, key: str = "checkpoint") -> dict:
     return checkpoint
 
 
+def read_stage_checkpoint(path: str | Path, stage: str, *, key: str = "checkpoint") -> dict:
+    """:func:`read_checkpoint`, refusing a checkpoint that another stage wrote."""
+    checkpoint = read_checkpoint(path, key=key)
+    found = checkpoint.get("vipr_stage")
+    if found != stage:
+        written_by = f"the {found} stage" if found else "no vipr stage"
+        raise ConfigError(f"{key} {path}: a checkpoint of {written_by}, expected one of the {stage} stage")
+    return checkpoint
+
+
 def load_stage(path: str | Path, stage: str, *, key: str = "checkpoint", map_location: str | torch.device = "cpu"):
     """The ``stage`` LightningModule stored at ``path``, in eval mode.
 
@@ -64,12 +74,11 @@ def load_stage(path: str | Path, stage: str, *, key: str = "checkpoint", map_loc
     Raises:
         ConfigError: a missing or unreadable file, a pickled payload, or another stage's checkpoint.
     """
-    checkpoint = read_checkpoint(path, key=key)
-    found = checkpoint.get("vipr_stage")
-    if found != stage:
-        raise ConfigError(f"{key} {path}: a {found or 'non-vipr'} checkpoint, expected a {stage} checkpoint")
+    checkpoint = read_stage_checkpoint(path, stage, key=key)
     module_class = stage_classes()[stage]
-    hyper_parameters = dict(checkpoint.get("hyper_parameters", {}))
+    # LightningCLI adds bookkeeping keys such as ``_class_path``; they are not init arguments.
+    hyper_parameters = {name: value for name, value in checkpoint.get("hyper_parameters", {}).items()
+                        if not name.startswith("_")}
     if "pretrained_backbone" in hyper_parameters:
         # The trained weights come from the checkpoint; the ImageNet file may be gone by now.
         hyper_parameters["pretrained_backbone"] = None

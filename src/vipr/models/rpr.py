@@ -69,6 +69,7 @@ class RPRModule(StageModule):
     """
 
     stage = STAGE
+    cpu_threads = 1
 
     def __init__(
         self,

@@ -1,0 +1,162 @@
+"""E2E stage (paper §6, "Influence of RPR"): ViPR as one network, fine-tuned end to end.
+
+The concatenated architecture (:class:`~vipr.nets.e2e.EndToEndPoseNet`) is initialised from the
+APR and RPR stage checkpoints (``model.apr_checkpoint``, ``model.rpr_checkpoint``) on the first
+fit and then trained end to end on images and zone features, with its own learning rate for
+the GoogLeNet encoder (``backbone_learning_rate``) and for the rest. It starts out predicting
+exactly what the APR predicts (the heads' RPR inputs start at zero weight).
+
+Its data section must prepare frames as both stages did (images as the APR's, ``flow`` as the
+RPR's); a mismatch is refused, naming the key.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from vipr.errors import ConfigError
+from vipr.evaluation import PoseEvaluation
+from vipr.geometry import pose_loss, position_error
+from vipr.models.pe import missing_checkpoint_message
+from vipr.models.stage import StageModule
+from vipr.nets.e2e import EndToEndPoseNet
+
+STAGE = "e2e"
+CENTRE = 1
+WINDOW_FRAMES = [0, 1, 2]
+
+
+class E2EModule(StageModule):
+    """The end-to-end concatenated ViPR variant.
+
+    Args:
+        apr_checkpoint, rpr_checkpoint: the stage checkpoints it starts from.
+        head_width, dropout, rpr_hidden, rpr_layers: widths; must match the stage checkpoints.
+        alpha, beta: loss weights on the poses of t-1, t, t+1 (as the APR's α₁, β₁).
+        learning_rate: Adam learning rate of the heads and the RPR LSTM.
+        backbone_learning_rate: of the GoogLeNet encoder (smaller: it is already trained).
+        imagenet_input: the encoder applies torchvision's ImageNet input transform (set from
+            the APR checkpoint on initialisation).
+    """
+
+    stage = STAGE
+
+    def __init__(
+        self,
+        apr_checkpoint: str,
+        rpr_checkpoint: str,
+        head_width: int = 2048,
+        dropout: float = 0.5,
+        rpr_hidden: int = 64,
+        rpr_layers: int = 3,
+        alpha: float = 1.0,
+        beta: float = 30.0,
+        learning_rate: float = 1e-4,
+        backbone_learning_rate: float = 1e-5,
+        weight_decay: float = 0.0,
+        imagenet_input: bool = False,
+    ):
+        super().__init__()
+        self.save_hyperparameters()
+        self.network = EndToEndPoseNet(head_width=head_width, dropout=dropout, rpr_hidden=rpr_hidden,
+                                       rpr_layers=rpr_layers)
+        self.network.encoder.network.transform_input = imagenet_input
+        for name, value in (("image_mean", torch.full((3,), 0.5)), ("image_std", torch.full((3,), 0.25)),
+                            ("position_mean", torch.zeros(3)), ("position_scale", torch.ones(())),
+                            ("input_scale", torch.ones(())), ("initialised", torch.zeros((), dtype=torch.bool))):
+            self.register_buffer(name, value)
+        self.evaluation = PoseEvaluation()
+
+    def _checkpoint(self, stage: str) -> Path:
+        key, path = f"model.{stage}_checkpoint", self.hparams[f"{stage}_checkpoint"]
+        if not Path(path).expanduser().is_file():
+            raise ConfigError(missing_checkpoint_message(key, path, stage))
+        return Path(path).expanduser()
+
+    def _check_data(self, datamodule) -> None:
+        from vipr.models.loading import read_stage_checkpoint
+        from vipr.models.pe_inputs import stage_data_settings
+
+        ours = datamodule.settings()
+        for stage, keys in (("apr", ("image_frames", "short_side", "crop")), ("rpr", ("flow",))):
+            path = self._checkpoint(stage)
+            theirs = stage_data_settings(read_stage_checkpoint(path, stage, key=f"model.{stage}_checkpoint"), path,
+                                         f"model.{stage}_checkpoint")
+            for key in keys:
+                if ours[key] != theirs[key]:
+                    raise ConfigError(f"data.init_args.{key} is {ours[key]!r} but the {stage.upper()} at {path} "
+                                      f"was trained with {theirs[key]!r}; the E2E variant needs the same")
+
+    def setup(self, stage: str) -> None:
+        super().setup(stage)
+        datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if stage != "fit" or datamodule is None:
+            return
+        self._check_data(datamodule)
+        if bool(self.initialised):
+            return
+        from vipr.models.loading import load_stage
+
+        apr = load_stage(self._checkpoint("apr"), "apr", key="model.apr_checkpoint")
+        rpr = load_stage(self._checkpoint("rpr"), "rpr", key="model.rpr_checkpoint")
+        if apr.hparams.frames != 3 or apr.hparams.temporal != "none":
+            raise ConfigError(f"model.apr_checkpoint {self.hparams.apr_checkpoint}: the E2E variant starts from "
+                              "the 3-frame APR without LSTM")
+        if (apr.hparams.head_width, rpr.hparams.hidden, rpr.hparams.layers) != (
+                self.hparams.head_width, self.hparams.rpr_hidden, self.hparams.rpr_layers):
+            raise ConfigError("model.head_width, rpr_hidden and rpr_layers must match the stage checkpoints "
+                              f"({apr.hparams.head_width}, {rpr.hparams.hidden}, {rpr.hparams.layers})")
+        self.network.initialise_from(apr.network, rpr.network)
+        imagenet = bool(apr.network.encoder.network.transform_input)
+        self.network.encoder.network.transform_input = imagenet
+        self.hparams.imagenet_input = imagenet
+        for name in ("image_mean", "image_std", "position_mean", "position_scale"):
+            getattr(self, name).copy_(getattr(apr, name))
+        self.input_scale.fill_(rpr.hparams.input_scale)
+        self.initialised.fill_(True)
+
+    def forward(self, images: torch.Tensor, zones: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, 3, 3, H, W)`` images in [0, 1], ``(B, 3, 512)`` zones → p ``(B, 3, 3)`` metres, q ``(B, 3, 4)``."""
+        normalised = (images - self.image_mean.view(1, 1, 3, 1, 1)) / self.image_std.view(1, 1, 3, 1, 1)
+        p, q = self.network(normalised, zones * self.input_scale)
+        return self.position_mean + self.position_scale * p, q
+
+    def _step(self, batch: dict):
+        p_hat, q_hat = self(batch["images"], batch["zones"])
+        p, q = batch["positions"][:, WINDOW_FRAMES], batch["quaternions"][:, WINDOW_FRAMES]
+        loss = pose_loss(p_hat, q_hat, p, q, alpha=self.hparams.alpha, beta=self.hparams.beta) * len(WINDOW_FRAMES)
+        return loss, p_hat, q_hat, p, q
+
+    def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
+        loss, p_hat, _, p, _ = self._step(batch)
+        size = len(batch["sequence"])
+        self.log("train/loss", loss, prog_bar=True, batch_size=size)
+        self.log("train/position_error_m", position_error(p_hat, p).mean(), batch_size=size)
+        return loss
+
+    def _evaluate(self, batch: dict, prefix: str) -> None:
+        loss, p_hat, q_hat, p, q = self._step(batch)
+        self.log(f"{prefix}/loss", loss, batch_size=len(batch["sequence"]))
+        self.evaluation.update(batch["sequence"], batch["start"] + CENTRE, p_hat[:, CENTRE], q_hat[:, CENTRE],
+                               p[:, CENTRE], q[:, CENTRE])
+
+    def on_validation_epoch_end(self) -> None:
+        if len(self.evaluation):
+            summary = self.evaluation.summary()
+            self.log("val/position_median_m", summary["position_median_m"], prog_bar=True)
+            self.log("val/orientation_median_deg", summary["orientation_median_deg"], prog_bar=True)
+
+    def on_test_epoch_end(self) -> None:
+        metrics = self.evaluation.write(self.trainer.default_root_dir, "test", {"stage": STAGE, "method": "e2e"})
+        self.log("test/position_median_m", metrics["position_median_m"])
+        self.log("test/orientation_median_deg", metrics["orientation_median_deg"])
+
+    def configure_optimizers(self):
+        backbone = list(self.network.encoder.parameters())
+        backbone_ids = {id(parameter) for parameter in backbone}
+        rest = [parameter for parameter in self.parameters() if id(parameter) not in backbone_ids]
+        return torch.optim.Adam([{"params": backbone, "lr": self.hparams.backbone_learning_rate},
+                                 {"params": rest, "lr": self.hparams.learning_rate}],
+                                weight_decay=self.hparams.weight_decay)

@@ -1,0 +1,98 @@
+"""Calibrated input noise: the remedy against the PE learning to copy the APR (paper §3.3).
+
+The trap: the PE trains on the APR's predictions of the APR's own training images, which the
+APR predicts better than images it has never seen. A PE trained on those learns to trust the
+APR more than it should at test time. The remedy here makes the training inputs as wrong as
+unseen inputs are: the APR's errors on the held-out validation frames (frames the APR never
+trained on) are compared with its errors on training frames, and Gaussian noise makes up the
+difference during PE training:
+
+* positions: per world axis, ``σ² = max(0, var(val residual) − var(train residual))``;
+* orientations: a random rotation vector, per component ``σ_r² = max(0, E[θ_val²] − E[θ_train²]) / 3``;
+* APR errors of neighbouring frames are strongly correlated (nearly the same image), so the
+  noise of a window's three frames shares a common part: ``ε_n = √ρ·c + √(1−ρ)·e_n`` with ρ the
+  lag-one correlation of the validation residuals.
+
+All functions are pure torch (no Lightning).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from kornia.geometry.conversions import axis_angle_to_quaternion
+
+from vipr.geometry import quaternion_conjugate, quaternion_hemisphere, quaternion_multiply, quaternion_normalize
+
+
+@dataclass
+class InputNoise:
+    """Noise for the APR poses of a window's three frames.
+
+    Attributes:
+        position_std: ``(3,)`` metres per world axis.
+        rotation_std: radians per rotation-vector component.
+        correlation: ρ in [0, 1], shared between a window's frames.
+    """
+
+    position_std: torch.Tensor
+    rotation_std: float
+    correlation: float
+
+    @classmethod
+    def none(cls) -> "InputNoise":
+        return cls(torch.zeros(3), 0.0, 0.0)
+
+    def as_dict(self) -> dict:
+        return {"position_std_m": [float(value) for value in self.position_std],
+                "rotation_std_deg": float(torch.rad2deg(torch.tensor(self.rotation_std))),
+                "correlation": float(self.correlation)}
+
+    def _correlated(self, shape: tuple[int, ...], generator: torch.Generator | None) -> torch.Tensor:
+        """``(B, 3, D)`` standard normal noise, correlated ρ across the 3 frames of a window."""
+        common = torch.randn((shape[0], 1, shape[2]), generator=generator)
+        own = torch.randn(shape, generator=generator)
+        return self.correlation ** 0.5 * common + (1.0 - self.correlation) ** 0.5 * own
+
+    def apply(self, p: torch.Tensor, q: torch.Tensor, generator: torch.Generator | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Noisy copies of APR poses ``p (B, 3, 3)``, ``q (B, 3, 4)`` (noise drawn on the CPU)."""
+        noisy_p = p + (self._correlated(tuple(p.shape), generator) * self.position_std).to(p)
+        if self.rotation_std <= 0:
+            return noisy_p, q
+        rotation = axis_angle_to_quaternion(self._correlated(tuple(p.shape), generator) * self.rotation_std).to(q)
+        # A perturbation in the camera frame: q ⊗ δq.
+        return noisy_p, quaternion_multiply(quaternion_normalize(q), rotation)
+
+
+def _rotation_angles(q_hat: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """Angles (radians) of the rotations between ``q_hat`` and ``q``, ``(..., 4)`` → ``(...)``."""
+    difference = quaternion_hemisphere(quaternion_multiply(quaternion_conjugate(quaternion_normalize(q)),
+                                                           quaternion_normalize(q_hat)))
+    return 2.0 * torch.atan2(difference[..., 1:].norm(dim=-1), difference[..., 0].clamp_min(0.0))
+
+
+def calibrate(train: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+              validation: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]) -> InputNoise:
+    """The noise that makes training inputs as wrong as unseen ones.
+
+    Args:
+        train, validation: ``(p_hat, q_hat, p, q)`` per split: the APR's poses of each window's
+            three frames and the true ones, ``(N, 3, 3)`` and ``(N, 3, 4)``.
+    """
+    (tp_hat, tq_hat, tp, tq), (vp_hat, vq_hat, vp, vq) = train, validation
+    train_residual = (tp_hat - tp).reshape(-1, 3).double()
+    validation_residual = (vp_hat - vp).double()
+    position_var = validation_residual.reshape(-1, 3).var(dim=0) - train_residual.var(dim=0)
+    angle_train = _rotation_angles(tq_hat, tq).double()
+    angle_validation = _rotation_angles(vq_hat, vq).double()
+    rotation_var = (angle_validation.pow(2).mean() - angle_train.pow(2).mean()) / 3.0
+    # Lag-one correlation: frame t-1 against t within each validation window, over all axes.
+    first = validation_residual[:, 0] - validation_residual[:, 0].mean(dim=0)
+    second = validation_residual[:, 1] - validation_residual[:, 1].mean(dim=0)
+    denominator = first.norm() * second.norm()
+    correlation = float((first * second).sum() / denominator) if denominator > 0 else 0.0
+    return InputNoise(position_std=position_var.clamp_min(0.0).sqrt().float(),
+                      rotation_std=float(rotation_var.clamp_min(0.0).sqrt()),
+                      correlation=min(max(correlation, 0.0), 1.0))

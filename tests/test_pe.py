@@ -1,0 +1,187 @@
+"""PE and E2E stages, `vipr pipeline` and `vipr report` on the tiny synthetic data."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+
+from vipr.cli import main
+from vipr.geometry import quaternion_normalize
+from vipr.models import pe_inputs
+from vipr.models.pe import PEModule
+from vipr.models.pe_noise import InputNoise, calibrate
+from vipr.nets.apr import AbsolutePoseNet
+from vipr.nets.e2e import EndToEndPoseNet
+from vipr.nets.rpr import RelativePoseNet
+from vipr.pipeline import pipeline, read_config
+
+CONFIGS = Path(__file__).parents[1] / "configs"
+DEBUG = CONFIGS / "overlays" / "debug.yaml"
+STAGES = ("apr", "rpr", "pe", "pe_no_remedy", "e2e")
+
+
+@pytest.fixture(scope="module")
+def pipeline_run(synthetic_root, tmp_path_factory):
+    """The quickstart pipeline on the tiny data, every stage with the debug overlay."""
+    out = tmp_path_factory.mktemp("pipeline") / "runs"
+    config = out.parent / "tiny.yaml"
+    stages = "\n".join(f"  {stage}: [{CONFIGS / (stage.split('_no_')[0] + '_quickstart.yaml')}, {DEBUG}]"
+                       for stage in STAGES)
+    config.write_text(f"name: tiny\nout: {out}\ndata: {{root: {synthetic_root}}}\nstages:\n{stages}\n"
+                      "arguments:\n  pe_no_remedy: [--model.init_args.remedy, none]\n"
+                      "  pe: [--trainer.max_epochs, '3']\n")
+    pipeline(str(config))
+    return config, out
+
+
+def test_pipeline_writes_the_report_and_every_stage(pipeline_run):
+    config, out = pipeline_run
+    for stage in STAGES:
+        assert (out / stage / "done.json").is_file()
+        checkpoint = torch.load(out / stage / "checkpoints" / "last.ckpt", weights_only=True)
+        assert checkpoint["vipr_stage"] == stage.split("_no_")[0]
+    report = json.loads((out / "report.json").read_text())
+    assert set(report["methods"]) == {"apr", "vipr", "vipr_no_remedy", "e2e"}
+    for method in report["methods"].values():
+        assert method["overall"]["position_median_m"] >= 0 and method["sequences"]
+    apr, vipr = (report["methods"][name]["overall"]["position_median_m"] for name in ("apr", "vipr"))
+    assert report["improvement_percent"] == pytest.approx(100 * (apr - vipr) / apr)
+    markdown = (out / "report.md").read_text()
+    assert "APR-only" in markdown and "ViPR" in markdown and "improvement" in markdown
+    for plot in ("trajectories.png", "rpr_displacements.png", "error_cdf.png"):
+        assert (out / plot).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_tum_files_are_xyzw_and_match_the_ground_truth(pipeline_run, synthetic_root):
+    _, out = pipeline_run
+    gt = (out / "trajectories" / "warehouse_seq-03_gt.tum").read_text().split("\n")[0].split()
+    assert len(gt) == 8
+    frame = int(float(gt[0]))
+    matrix = [[float(v) for v in line.split()]
+              for line in (synthetic_root / "warehouse" / "seq-03" / f"frame-{frame:06d}.pose.txt").read_text().splitlines()]
+    from vipr.geometry import matrix_to_quaternion
+
+    q = matrix_to_quaternion(torch.tensor(matrix, dtype=torch.float64)[:3, :3])
+    assert [float(v) for v in gt[1:4]] == pytest.approx([row[3] for row in matrix[:3]], abs=1e-5)
+    # TUM is x y z w: the real part last.
+    xyzw = torch.tensor([float(v) for v in gt[4:]], dtype=torch.float64)
+    assert abs(float(torch.dot(xyzw, torch.cat([q[1:], q[:1]])))) == pytest.approx(1.0, abs=1e-5)
+    methods = {path.name.split("_", 2)[-1] for path in (out / "trajectories").glob("*.tum")}
+    assert {"apr.tum", "vipr.tum", "gt.tum"} <= methods
+
+
+def test_rerun_skips_finished_stages_and_resumes_an_interrupted_one(pipeline_run, capsys, monkeypatch):
+    config, out = pipeline_run
+    (out / "pe" / "done.json").unlink()
+    fitted = []
+    real = pe_inputs.compute_window_predictions
+    monkeypatch.setattr(pe_inputs, "compute_window_predictions",
+                        lambda *args, **kwargs: fitted.append(1) or real(*args, **kwargs))
+    pipeline(str(config))
+    printed = capsys.readouterr().out
+    assert "apr: finished earlier, skipped" in printed and "rpr: finished earlier, skipped" in printed
+    assert "pe: resumed and tested" in printed
+    # The stage predictions came from the PE-input cache; no APR or RPR ran again.
+    assert not fitted
+    assert (out / "pe" / "done.json").is_file()
+
+
+def test_report_command_rebuilds_the_table(pipeline_run, tmp_path, capsys):
+    _, out = pipeline_run
+    assert main(["report", str(out / "apr"), str(out / "pe"), str(out / "rpr"), "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert set(report["methods"]) == {"apr", "vipr"} and "rpr" in report["relative"]
+    assert "APR-only" in capsys.readouterr().out
+
+
+def test_report_on_a_folder_without_runs_is_a_clear_error(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    assert "no metrics.json" in capsys.readouterr().err
+
+
+def test_pe_fit_without_stage_runs_names_the_missing_checkpoint_and_the_command(synthetic_root, tmp_path, capsys):
+    status = main(["fit", "--config", str(CONFIGS / "pe_quickstart.yaml"), "--config", str(DEBUG),
+                   "--data.init_args.root", str(synthetic_root), "--trainer.default_root_dir", str(tmp_path),
+                   "--model.init_args.apr_checkpoint", str(tmp_path / "nowhere" / "apr" / "checkpoints" / "last.ckpt")])
+    error = capsys.readouterr().err
+    assert status == 2
+    assert "model.apr_checkpoint" in error and "no such file" in error
+    assert "vipr fit --config configs/apr_nowhere.yaml" in error
+
+
+def test_pe_refuses_another_stages_checkpoint(pipeline_run, synthetic_root, tmp_path, capsys):
+    _, out = pipeline_run
+    rpr = out / "rpr" / "checkpoints" / "last.ckpt"
+    status = main(["fit", "--config", str(CONFIGS / "pe_quickstart.yaml"), "--config", str(DEBUG),
+                   "--data.init_args.root", str(synthetic_root), "--trainer.default_root_dir", str(tmp_path),
+                   "--model.init_args.apr_checkpoint", str(rpr), "--model.init_args.rpr_checkpoint", str(rpr)])
+    assert status == 2
+    assert "a checkpoint of the rpr stage, expected one of the apr stage" in capsys.readouterr().err
+
+
+def test_pe_inputs_cache_holds_no_pickle_and_detects_damage(pipeline_run, synthetic_root):
+    files = sorted((synthetic_root / ".vipr-cache" / "pe-inputs").glob("*.npz"))
+    assert files
+    predictions = pe_inputs.WindowPredictions.load(files[0])
+    assert predictions.p.shape[1:] == (3, 3) and predictions.dq.shape[1:] == (3, 4)
+    damaged = files[0].parent / "damaged.npz"
+    damaged.write_bytes(files[0].read_bytes()[:100])
+    recomputed = pe_inputs.load_or_compute(damaged, lambda: predictions)
+    assert len(recomputed) == len(predictions)
+    assert len(pe_inputs.WindowPredictions.load(damaged)) == len(predictions)
+
+
+def test_residual_pe_starts_as_the_apr():
+    module = PEModule(apr_checkpoint="a", rpr_checkpoint="b")
+    p, q = torch.randn(5, 3, 3), quaternion_normalize(torch.randn(5, 3, 4))
+    dp, dq = torch.randn(5, 3, 3) * 0.1, quaternion_normalize(torch.randn(5, 3, 4))
+    p_t, q_t = module.estimate(p, q, dp, dq)
+    torch.testing.assert_close(p_t, p[:, 1])
+    torch.testing.assert_close(q_t, q[:, 1])
+    assert sum(parameter.numel() for parameter in module.network.parameters()) == 55_207
+
+
+def test_noise_calibration_makes_up_the_missing_variance():
+    generator = torch.Generator().manual_seed(0)
+    truth_p = torch.randn(4000, 3, 3, generator=generator)
+    truth_q = torch.tensor([1.0, 0, 0, 0]).expand(4000, 3, 4)
+    train = (truth_p + 0.5 * torch.randn(4000, 3, 3, generator=generator), truth_q, truth_p, truth_q)
+    common = torch.randn(4000, 1, 3, generator=generator)
+    unseen = 0.8 ** 0.5 * common + 0.2 ** 0.5 * torch.randn(4000, 3, 3, generator=generator)
+    validation = (truth_p + 1.3 * unseen, truth_q, truth_p, truth_q)
+    noise = calibrate(train, validation)
+    # var 1.3² − 0.5² = 1.44 → std 1.2 per axis; correlation 0.8 between frames.
+    torch.testing.assert_close(noise.position_std, torch.full((3,), 1.2), atol=0.05, rtol=0)
+    assert noise.correlation == pytest.approx(0.8, abs=0.05)
+    assert noise.rotation_std == 0.0
+    noisy, _ = noise.apply(train[0], train[1], torch.Generator().manual_seed(1))
+    assert (noisy - truth_p).reshape(-1, 3).std(dim=0).tolist() == pytest.approx([1.3] * 3, abs=0.06)
+    none, _ = InputNoise.none().apply(train[0], train[1])
+    torch.testing.assert_close(none, train[0])
+
+
+def test_e2e_starts_as_the_apr():
+    torch.manual_seed(0)
+    apr, rpr = AbsolutePoseNet(frames=3, head_width=32), RelativePoseNet()
+    e2e = EndToEndPoseNet(head_width=32)
+    e2e.initialise_from(apr, rpr)
+    apr.eval(), e2e.eval()
+    images, zones = torch.rand(2, 3, 3, 64, 64), torch.randn(2, 3, 512)
+    with torch.no_grad():
+        for expected, actual in zip(apr(images), e2e(images, zones)):
+            torch.testing.assert_close(actual, expected)
+
+
+def test_pipeline_config_errors_name_the_key(tmp_path):
+    config = tmp_path / "bad.yaml"
+    config.write_text("out: x\nstages: {apr: [configs/apr_quickstart.yaml]}\n")
+    with pytest.raises(Exception, match="data.root"):
+        read_config(config)
+    config.write_text("data: {root: x}\nstages: {pe: [nowhere.yaml]}\n")
+    with pytest.raises(Exception, match="stages.pe: nowhere.yaml: no such file"):
+        read_config(config)
+    config.write_text("data: {root: x}\nstagez: {}\n")
+    with pytest.raises(Exception, match="unknown key"):
+        read_config(config)
