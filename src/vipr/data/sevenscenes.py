@@ -112,10 +112,16 @@ def _read_scene(scene: str, folder: Path, split: Split) -> list[Sequence]:
     else:
         intrinsics = Intrinsics.seven_scenes()
     catalogue = _read_catalogue(folder / CATALOGUE_FILE)
-    return [
-        _read_sequence(scene, sequence_folder, intrinsics, catalogue.get(sequence_folder.name, {}))
-        for sequence_folder in sequence_folders
-    ]
+    # Every sequence is read, so that one error lists the problems of all of them.
+    sequences, problems = [], []
+    for sequence_folder in sequence_folders:
+        try:
+            sequences.append(_read_sequence(scene, sequence_folder, intrinsics, catalogue.get(sequence_folder.name, {})))
+        except DataError as error:
+            problems.append(str(error))
+    if problems:
+        raise DataError("\n".join(problems))
+    return sequences
 
 
 def _read_catalogue(path: Path) -> dict[str, dict]:
@@ -151,29 +157,44 @@ def _read_sequence(scene: str, folder: Path, intrinsics: Intrinsics, entry: dict
                 files_by_kind[match[2]][match[1]] = Path(item.path)
 
     frames = sorted(colours.keys() | poses.keys() | depths.keys(), key=int)
+    # Problems are collected, one line each, so that a user sees every bad file at once.
+    problems: list[str] = []
     for frame in frames:
         if frame not in colours:
             present = poses.get(frame) or depths[frame]
-            raise DataError(f"{present}: missing colour image {folder / f'frame-{frame}.color.png'}")
-        if frame not in poses:
-            raise DataError(f"{colours[frame]}: missing pose file {folder / f'frame-{frame}.pose.txt'}")
-        if depths and frame not in depths:
-            raise DataError(
+            problems.append(f"{present}: missing colour image {folder / f'frame-{frame}.color.png'}")
+        elif frame not in poses:
+            problems.append(f"{colours[frame]}: missing pose file {folder / f'frame-{frame}.pose.txt'}")
+        elif depths and frame not in depths:
+            problems.append(
                 f"{colours[frame]}: missing depth image {folder / f'frame-{frame}.depth.png'} "
                 f"(other frames of {folder} have one; expected all or none)"
             )
+    if problems:
+        raise DataError("\n".join(problems))
     check_frame_count(name, len(frames), folder)
 
     pose_paths = [poses[frame] for frame in frames]
-    matrices = torch.tensor([read_pose_file(path) for path in pose_paths], dtype=torch.float64)
+    rows, readable = [], []
+    for path in pose_paths:
+        try:
+            rows.append(read_pose_file(path))
+            readable.append(True)
+        except DataError as error:
+            problems.append(str(error))
+            rows.append(np.eye(4).tolist())
+            readable.append(False)
+    matrices = torch.tensor(rows, dtype=torch.float64)
     rotations = matrices[:, :3, :3]
     valid = is_rotation_matrix(rotations)
-    if not bool(valid.all()):
-        bad = pose_paths[int((~valid).nonzero()[0, 0])]
-        raise DataError(
-            f"{bad}: the upper-left 3×3 block is not a rotation matrix "
-            "(expected RᵀR = I and det R = +1 within 1e-3)"
-        )
+    for index in (~valid).nonzero().flatten().tolist():
+        if readable[index]:
+            problems.append(
+                f"{pose_paths[index]}: the upper-left 3×3 block is not a rotation matrix "
+                "(expected RᵀR = I and det R = +1 within 1e-3)"
+            )
+    if problems:
+        raise DataError("\n".join(problems))
 
     metadata = {key: value for key, value in entry.items() if key != "camera"}
     return Sequence(
