@@ -1,18 +1,20 @@
 """The image index: which sha256 a file has, known from ``os.stat`` alone.
 
-A row maps an image's absolute path, file size and modification time (``st_mtime_ns``) to the
-sha256 of its bytes. A lookup stats the file and, when size and mtime match the row, returns the
-stored digest without opening the file; otherwise (new file, or the same name with new bytes,
-which changes size or mtime) it hashes the file and records a new row. The flow cache keys
-entries by the digests of both frames (:mod:`vipr.flow.cache`), so later epochs find a pair's
-entry without reading either image.
+A row maps an image's absolute path, file size, modification time (``st_mtime_ns``) and inode
+change time (``st_ctime_ns``) to the sha256 of its bytes. A lookup stats the file and, when all
+three match the row, returns the stored digest without opening the file; otherwise (new file, or
+the same name with new bytes) it hashes the file and records a new row. The change time is there
+because size and mtime can stay the same while the bytes change (``cp -p``, ``rsync -a``,
+``touch -r``, a coarse-mtime filesystem); no tool sets it back, since setting the mtime changes it.
+The flow cache keys entries by the digests of both frames (:mod:`vipr.flow.cache`), so later
+epochs find a pair's entry without reading either image.
 
 Rows are per image, not per pair: a frame belongs to two pairs of a stream, and the digests do
 not depend on the flow configuration, so one index serves every backend and setting.
 
 On disk (``folder``)::
 
-    images.json              compacted rows {"format": …, "rows": {path: [size, mtime_ns, sha256]}}
+    images.json              compacted rows {"format": …, "rows": {path: [size, mtime_ns, sha256, ctime_ns]}}
     images-<pid>-<id>.json   a segment: rows one process added since its last flush
 
 Several processes (DataLoader workers) add rows at once, so each flush writes its new rows as
@@ -37,15 +39,20 @@ from vipr.io import TEMP_PREFIX, atomic_write_json
 
 logger = logging.getLogger(__name__)
 
-INDEX_FORMAT = "vipr-image-index-v1"
+INDEX_FORMAT = "vipr-image-index-v2"
 MAIN_FILE = "images.json"
 SEGMENT_PREFIX = "images-"
 
-Row = tuple[int, int, str]  # (size, mtime_ns, sha256)
+Row = tuple[int, int, str, int]  # (size, mtime_ns, sha256, ctime_ns)
+
+
+def _matches(row: "Row | None", stat: os.stat_result) -> bool:
+    """Whether ``row`` was recorded for the file as ``stat`` shows it now."""
+    return row is not None and (row[0], row[1], row[3]) == (stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns)
 
 
 class ImageDigestIndex:
-    """``(absolute path, size, mtime_ns) → sha256`` of image files, persisted in ``folder``.
+    """``(absolute path, size, mtime_ns, ctime_ns) → sha256`` of image files, persisted in ``folder``.
 
     Args:
         folder: where ``images.json`` and its segments live (created on the first flush).
@@ -73,7 +80,7 @@ class ImageDigestIndex:
     def _merge(self, rows: dict[str, Row]) -> None:
         for path, row in rows.items():
             current = self._rows.get(path)
-            if current is None or row[1] >= current[1]:
+            if current is None or (row[1], row[3]) >= (current[1], current[3]):
                 self._rows[path] = row
 
     def _read_file(self, path: Path) -> dict[str, Row]:
@@ -81,7 +88,8 @@ class ImageDigestIndex:
             content = json.loads(path.read_text())
             if content.get("format") != INDEX_FORMAT:
                 raise ValueError(f"format {content.get('format')!r} is not {INDEX_FORMAT!r}")
-            return {key: (int(size), int(mtime), str(digest)) for key, (size, mtime, digest) in content["rows"].items()}
+            return {key: (int(size), int(mtime), str(digest), int(ctime))
+                    for key, (size, mtime, digest, ctime) in content["rows"].items()}
         except FileNotFoundError:
             return {}  # compacted away by another process between listing and reading
         except (OSError, ValueError, TypeError, KeyError, AttributeError) as error:
@@ -123,13 +131,13 @@ class ImageDigestIndex:
     # -- lookups ---------------------------------------------------------------------------
     def _indexed(self, key: str, stat: os.stat_result) -> str | None:
         row = self._rows.get(key)
-        if row is None or row[:2] != (stat.st_size, stat.st_mtime_ns):
+        if not _matches(row, stat):
             self.refresh()  # another process may have recorded it since
             row = self._rows.get(key)
-        return row[2] if row is not None and row[:2] == (stat.st_size, stat.st_mtime_ns) else None
+        return row[2] if _matches(row, stat) else None
 
     def lookup(self, path: str | Path) -> str | None:
-        """The digest of ``path`` if a row matches its current size and mtime, else None (stat only)."""
+        """The digest of ``path`` if a row matches its current size, mtime and ctime, else None (stat only)."""
         key = os.path.abspath(path)
         return self._indexed(key, os.stat(key))
 
@@ -149,7 +157,7 @@ class ImageDigestIndex:
             return digest
         digest = file_sha256(key)
         self.stats["hashed"] += 1
-        row = (stat.st_size, stat.st_mtime_ns, digest)
+        row = (stat.st_size, stat.st_mtime_ns, digest, stat.st_ctime_ns)
         self._rows[key] = row
         self._pending[key] = row
         return digest
