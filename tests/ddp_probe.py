@@ -1,8 +1,9 @@
-"""``python ddp_probe.py fit …``: the ``vipr`` command, recording every flow cache write.
+"""``python ddp_probe.py fit …``: the ``vipr`` command, recording the work that must happen once.
 
 Lightning's DDP launcher starts the other ranks by running this same script again, so each
-process (and its DataLoader workers, forked from it) appends the key of every entry it
-writes to ``$PROBE_DIR/puts-<pid>.txt``.
+process (and its DataLoader workers, forked from it) appends the key of every flow cache entry
+it writes to ``$PROBE_DIR/puts-<pid>.txt``, and the description of every PE input computation
+(APR and RPR predictions of a split) to ``$PROBE_DIR/pe-inputs-<pid>.txt``.
 """
 
 import os
@@ -21,6 +22,20 @@ def recording_put(self, key, *args, **kwargs):
 
 
 FlowCache.put = recording_put
+
+try:
+    import vipr.models.pe as pe
+except ImportError:  # a checkout without the PE stage
+    pe = None
+if pe is not None:
+    _compute = pe.compute_window_predictions
+
+    def recording_compute(*args, **kwargs):
+        with open(os.path.join(os.environ["PROBE_DIR"], f"pe-inputs-{os.getpid()}.txt"), "a") as file:
+            file.write(kwargs.get("description", "") + "\n")
+        return _compute(*args, **kwargs)
+
+    pe.compute_window_predictions = recording_compute
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,31 +1,31 @@
 """Default loggers: CSV always, wandb offline unless WANDB_MODE=disabled; a config's logger wins."""
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 from lightning.pytorch.loggers import CSVLogger, WandbLogger
 
-from vipr.cli import main, run_lightning_cli
+from vipr.cli import run_lightning_cli
 from vipr.loggers import default_loggers
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 
 
-def test_wandb_offline_run_with_group_and_the_run_folder_images(synthetic_root, tmp_path, monkeypatch):
-    import wandb
-
-    monkeypatch.setenv("WANDB_MODE", "offline")
-    monkeypatch.setenv("WANDB_RUN_GROUP", "sweep-group-1")
+def test_wandb_offline_run_with_group_and_the_run_folder_images(synthetic_root, tmp_path):
+    # A process of its own, as users run it: wandb writes the offline run out when it exits.
     run = tmp_path / "run"
     run.mkdir()
     cv2.imwrite(str(run / "trajectory.png"), np.full((16, 24, 3), 200, np.uint8))
-    try:
-        assert main(["fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"), "--config",
-                     str(CONFIGS / "overlays" / "debug.yaml"), "--data.root", str(synthetic_root),
-                     "--data.cache_dir", str(tmp_path / "cache"), "--trainer.default_root_dir", str(run)]) == 0
-    finally:
-        wandb.finish()
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_RUN_GROUP": "sweep-group-1"}
+    done = subprocess.run([sys.executable, "-m", "vipr", "fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"),
+                           "--config", str(CONFIGS / "overlays" / "debug.yaml"), "--data.root", str(synthetic_root),
+                           "--data.cache_dir", str(tmp_path / "cache"), "--trainer.default_root_dir", str(run)],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
     (offline,) = (run / "wandb").glob("offline-run-*")
     assert b"sweep-group-1" in next(offline.glob("run-*.wandb")).read_bytes()
     assert list((offline / "files" / "media" / "images").rglob("trajectory_*.png"))
