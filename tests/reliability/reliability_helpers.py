@@ -180,3 +180,12 @@ class PoisonWeights(Callback):
         if trainer.global_step == self.step:
             with torch.no_grad():
                 next(pl_module.parameters()).view(-1)[0] = float("nan")
+
+
+def pe_args(root: Path, run: Path, apr: Path, rpr: Path, *extra: str) -> list[str]:
+    """`vipr fit` arguments for the PE on the tiny APR and RPR checkpoints (4 steps an epoch, 2 epochs)."""
+    return ["--config", str(CONFIGS / "pe_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
+            "--data.root", str(root), "--data.batch_size", "8", "--data.cache_dir", str(run.parent / "cache"),
+            "--model.init_args.apr_checkpoint", str(apr), "--model.init_args.rpr_checkpoint", str(rpr),
+            "--trainer.limit_train_batches", "4", "--trainer.limit_val_batches", "1", "--trainer.max_epochs", "2",
+            "--trainer.logger", "false", "--trainer.default_root_dir", str(run), *extra]

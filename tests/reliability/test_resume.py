@@ -9,11 +9,20 @@ from __future__ import annotations
 
 import pytest
 import torch
-from reliability_helpers import apr_args, callbacks_overlay, read_steps, rpr_args, weights
+from reliability_helpers import apr_args, callbacks_overlay, pe_args, read_steps, rpr_args, weights
 
 from vipr.cli import main
 
-STAGES = {"apr": (apr_args, 5, 7), "rpr": (rpr_args, 6, 8)}  # (arguments, steps per epoch, mid-epoch step)
+STAGES = {"apr": (apr_args, 5, 7), "rpr": (rpr_args, 6, 8), "pe": (None, 4, 6)}  # (arguments, steps an epoch, mid-epoch step)
+
+
+@pytest.fixture(scope="module")
+def stage_checkpoints(synthetic_root, tmp_path_factory):
+    """One-epoch APR and RPR runs whose checkpoints the PE fuses."""
+    out = tmp_path_factory.mktemp("stages")
+    for name, args in (("apr", apr_args), ("rpr", rpr_args)):
+        assert main(["fit", *args(synthetic_root, out / name), "--trainer.max_epochs", "1"]) == 0
+    return out / "apr" / "checkpoints" / "last.ckpt", out / "rpr" / "checkpoints" / "last.ckpt"
 
 
 def assert_same_weights(a, b):
@@ -22,9 +31,12 @@ def assert_same_weights(a, b):
     assert different == []
 
 
-@pytest.mark.parametrize("stage", ["apr", "rpr"])
-def test_resume_at_an_epoch_boundary_and_mid_epoch_repeats_the_run(stage, synthetic_root, tmp_path):
+@pytest.mark.parametrize("stage", ["apr", "rpr", "pe"])
+def test_resume_at_an_epoch_boundary_and_mid_epoch_repeats_the_run(stage, synthetic_root, tmp_path, request):
     args, per_epoch, middle = STAGES[stage]
+    if stage == "pe":
+        apr, rpr = request.getfixturevalue("stage_checkpoints")
+        args = lambda root, run, *extra: pe_args(root, run, apr, rpr, *extra)  # noqa: E731
     straight = tmp_path / "straight"
     # One uninterrupted run of 2 epochs, keeping the epoch-1 checkpoint and one from mid-epoch 2.
     overlay = callbacks_overlay(tmp_path / "straight.yaml", ("StepRecorder", {"path": str(tmp_path / "straight.jsonl")}),

@@ -50,6 +50,9 @@ class StageModule(LightningModule):
         # Random states, so that a resumed run draws the augmentation and dropout numbers the
         # uninterrupted run would have drawn (plain tensors and lists: weights_only loads them).
         checkpoint["vipr_rng"] = rng_state()
+        # The module's own generators too (e.g. the PE's input noise).
+        checkpoint["vipr_rng"]["module"] = {name: value.get_state() for name, value in vars(self).items()
+                                            if isinstance(value, torch.Generator)}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         # Every ckpt_path Lightning loads passes here, including the SLURM hpc checkpoint it picks
@@ -64,6 +67,9 @@ class StageModule(LightningModule):
         trainer = self._trainer
         if "vipr_rng" in checkpoint and trainer is not None and trainer.state.fn == "fit":
             set_rng_state(checkpoint["vipr_rng"])
+            for name, state in checkpoint["vipr_rng"].get("module", {}).items():
+                if isinstance(getattr(self, name, None), torch.Generator):
+                    getattr(self, name).set_state(state)
 
 
 def rng_state() -> dict:
