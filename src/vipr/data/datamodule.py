@@ -350,6 +350,8 @@ class PoseDataModule(LightningDataModule):
             "crop_scale": list(self.crop_scale),
             "crop_shift": self.crop_shift,
             "color_jitter": self.color_jitter,
+            "validation": self.validation,
+            "holdout_fraction": self.holdout_fraction,
             "flow": dataclasses.asdict(self.flow) if self.flow is not None else None,
         }
 

@@ -173,6 +173,12 @@ class PEModule(StageModule):
                 raise ConfigError(missing_checkpoint_message(key, path, stage))
             settings[stage] = stage_data_settings(read_stage_checkpoint(path, stage, key=key), path, key)
         apr, rpr = settings["apr"], settings["rpr"]
+        if (datamodule.validation, datamodule.holdout_fraction) != (apr["validation"], apr["holdout_fraction"]):
+            # The remedy needs frames the APR never trained on: the PE's validation split must be
+            # the APR's.
+            raise ConfigError(f"data.init_args.validation/holdout_fraction are {datamodule.validation}/"
+                              f"{datamodule.holdout_fraction} but the APR at {self.hparams.apr_checkpoint} was "
+                              f"trained with {apr['validation']}/{apr['holdout_fraction']}; use the same split")
         if rpr["flow"] is None:
             raise ConfigError(f"model.rpr_checkpoint {self.hparams.rpr_checkpoint}: trained without a data.flow section")
         if sorted(apr["image_frames"]) != [0, 1, 2]:
