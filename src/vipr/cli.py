@@ -54,6 +54,8 @@ EXTRA_COMMANDS = {
                         raw_arguments=True),
     "report": Command("vipr.report:command", "rebuild the paper's Table 1 from tested run folders",
                       raw_arguments=True),
+    "fuse": Command("vipr.fusion:command", "classical baseline: EKF + RTS smoother fusing tested APR and RPR runs",
+                    raw_arguments=True),
     "export": Command("vipr.inference.export:export_command", "export the APR, RPR and PE networks (torch.export)",
                       raw_arguments=True),
     "sweep": Command("vipr.sweep:sweep", "grid search over config values (local runs or one SLURM job array)",
