@@ -100,13 +100,18 @@ def ordered_stages(stages: dict) -> list[str]:
 
 def run_cli(arguments: list[str]) -> None:
     """One ``vipr`` command in this process; a non-zero status stops the pipeline."""
+    import warnings
+
     import torch
 
     from vipr.cli import main
 
     threads = torch.get_num_threads()
     try:
-        status = main(arguments)
+        with warnings.catch_warnings():
+            # Lightning warns that `args` came from Python while sys.argv holds the pipeline's own.
+            warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
+            status = main(arguments)
     finally:
         # A stage may lower the thread count for its small networks (StageModule.cpu_threads).
         torch.set_num_threads(threads)

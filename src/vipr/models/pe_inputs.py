@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -137,7 +138,7 @@ def load_or_compute(path: Path, compute) -> WindowPredictions:
     if path.is_file():
         try:
             return WindowPredictions.load(path)
-        except (OSError, ValueError, KeyError, EOFError):
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             path.unlink(missing_ok=True)
     predictions = compute()
     atomic_write_bytes(path, predictions.to_bytes())
