@@ -16,7 +16,7 @@ from vipr.data.statistics import TrainingStatistics
 from vipr.errors import ConfigError
 from vipr.evaluation import PoseEvaluation
 from vipr.geometry import pose_loss, position_error
-from vipr.models.stage import StageModule
+from vipr.models.stage import AbsolutePoseStage
 from vipr.nets.apr import AbsolutePoseNet
 
 STAGE = "apr"
@@ -24,7 +24,7 @@ STAGE = "apr"
 CENTRE = 1
 
 
-class APRModule(StageModule):
+class APRModule(AbsolutePoseStage):
     """Absolute pose regression on frames t-1, t, t+1 (or t alone for PoseNet).
 
     Args:
@@ -162,18 +162,6 @@ class APRModule(StageModule):
         self.log(f"{prefix}/loss", loss, batch_size=len(batch["sequence"]))
         t = self.window_frames.index(CENTRE)
         self.evaluation.update(batch["sequence"], batch["start"] + CENTRE, p_hat[:, t], q_hat[:, t], p[:, t], q[:, t])
-
-    def on_validation_epoch_end(self) -> None:
-        if len(self.evaluation):
-            summary = self.evaluation.summary()
-            self.log("val/position_median_m", summary["position_median_m"], prog_bar=True)
-            self.log("val/orientation_median_deg", summary["orientation_median_deg"], prog_bar=True)
-
-    def on_test_epoch_end(self) -> None:
-        metrics = self.evaluation.write(self.trainer.default_root_dir, "test",
-                                        {"stage": STAGE, "method": self.method})
-        self.log("test/position_median_m", metrics["position_median_m"])
-        self.log("test/orientation_median_deg", metrics["orientation_median_deg"])
 
     @property
     def method(self) -> str:

@@ -20,7 +20,7 @@ from vipr.errors import ConfigError
 from vipr.evaluation import PoseEvaluation
 from vipr.geometry import pose_loss, position_error
 from vipr.models.pe import missing_checkpoint_message
-from vipr.models.stage import StageModule
+from vipr.models.stage import AbsolutePoseStage
 from vipr.nets.e2e import EndToEndPoseNet
 
 STAGE = "e2e"
@@ -28,7 +28,7 @@ CENTRE = 1
 WINDOW_FRAMES = [0, 1, 2]
 
 
-class E2EModule(StageModule):
+class E2EModule(AbsolutePoseStage):
     """The end-to-end concatenated ViPR variant.
 
     Args:
@@ -42,6 +42,7 @@ class E2EModule(StageModule):
     """
 
     stage = STAGE
+    method = "e2e"
 
     def __init__(
         self,
@@ -141,17 +142,6 @@ class E2EModule(StageModule):
         self.log(f"{prefix}/loss", loss, batch_size=len(batch["sequence"]))
         self.evaluation.update(batch["sequence"], batch["start"] + CENTRE, p_hat[:, CENTRE], q_hat[:, CENTRE],
                                p[:, CENTRE], q[:, CENTRE])
-
-    def on_validation_epoch_end(self) -> None:
-        if len(self.evaluation):
-            summary = self.evaluation.summary()
-            self.log("val/position_median_m", summary["position_median_m"], prog_bar=True)
-            self.log("val/orientation_median_deg", summary["orientation_median_deg"], prog_bar=True)
-
-    def on_test_epoch_end(self) -> None:
-        metrics = self.evaluation.write(self.trainer.default_root_dir, "test", {"stage": STAGE, "method": "e2e"})
-        self.log("test/position_median_m", metrics["position_median_m"])
-        self.log("test/orientation_median_deg", metrics["orientation_median_deg"])
 
     def configure_optimizers(self):
         backbone = list(self.network.encoder.parameters())

@@ -38,7 +38,7 @@ from vipr.geometry import pose_loss, position_error, quaternion_normalize
 from vipr.models.pe_inputs import (WindowPredictions, cache_key, compute_window_predictions, load_or_compute,
                                    stage_data_settings)
 from vipr.models.pe_noise import InputNoise, calibrate
-from vipr.models.stage import StageModule
+from vipr.models.stage import AbsolutePoseStage
 from vipr.nets.pe import INPUT_SIZE, PoseEstimationNet, pose_estimation_inputs
 
 STAGE = "pe"
@@ -55,7 +55,7 @@ def missing_checkpoint_message(key: str, path: str, stage: str) -> str:
             f"`vipr fit --config configs/{stage}_{family}.yaml` (its run folder is {run})")
 
 
-class PEModule(StageModule):
+class PEModule(AbsolutePoseStage):
     """Pose estimation from the APR's absolute and the RPR's relative poses.
 
     Args:
@@ -306,18 +306,12 @@ class PEModule(StageModule):
         self.log(f"{prefix}/loss", loss, batch_size=len(batch["sequence"]))
         self.evaluation.update(batch["sequence"], batch["start"] + CENTRE, p_hat, q_hat, p, q)
 
-    def on_validation_epoch_end(self) -> None:
-        if len(self.evaluation):
-            summary = self.evaluation.summary()
-            self.log("val/position_median_m", summary["position_median_m"], prog_bar=True)
-            self.log("val/orientation_median_deg", summary["orientation_median_deg"], prog_bar=True)
+    @property
+    def method(self) -> str:
+        return "vipr" if self.hparams.remedy != "none" else "vipr_no_remedy"
 
-    def on_test_epoch_end(self) -> None:
-        extra = {"stage": STAGE, "method": "vipr" if self.hparams.remedy != "none" else "vipr_no_remedy",
-                 "remedy": self.hparams.remedy, "noise": self.noise.as_dict()}
-        metrics = self.evaluation.write(self.trainer.default_root_dir, "test", extra)
-        self.log("test/position_median_m", metrics["position_median_m"])
-        self.log("test/orientation_median_deg", metrics["orientation_median_deg"])
+    def test_extra(self) -> dict:
+        return {"remedy": self.hparams.remedy, "noise": self.noise.as_dict()}
 
     def configure_optimizers(self):
         return torch.optim.Adam(self.parameters(), lr=self.hparams.learning_rate,

@@ -11,7 +11,6 @@ import random
 
 import numpy as np
 import torch
-import torch
 from lightning.pytorch import LightningModule
 
 from vipr.errors import ConfigError
@@ -70,6 +69,32 @@ class StageModule(LightningModule):
             for name, state in checkpoint["vipr_rng"].get("module", {}).items():
                 if isinstance(getattr(self, name, None), torch.Generator):
                     getattr(self, name).set_state(state)
+
+
+class AbsolutePoseStage(StageModule):
+    """A stage whose output is the absolute pose of frame t (APR, PE, E2E).
+
+    Its validation logs the median errors; its test writes ``metrics.json`` and
+    ``predictions/test.csv`` (DESIGN.md §5) with ``method`` (the report's column) and
+    :meth:`test_extra`.
+    """
+
+    method: str = ""
+
+    def test_extra(self) -> dict:
+        return {}
+
+    def on_validation_epoch_end(self) -> None:
+        if len(self.evaluation):
+            summary = self.evaluation.summary()
+            self.log("val/position_median_m", summary["position_median_m"], prog_bar=True)
+            self.log("val/orientation_median_deg", summary["orientation_median_deg"], prog_bar=True)
+
+    def on_test_epoch_end(self) -> None:
+        extra = {"stage": self.stage, "method": self.method, **self.test_extra()}
+        metrics = self.evaluation.write(self.trainer.default_root_dir, "test", extra)
+        self.log("test/position_median_m", metrics["position_median_m"])
+        self.log("test/orientation_median_deg", metrics["orientation_median_deg"])
 
 
 def rng_state() -> dict:
