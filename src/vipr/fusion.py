@@ -429,16 +429,16 @@ def _data_module(apr_run: Path, rpr_checkpoint: Path, apr_checkpoint: Path):
 
 def estimate_noise(apr_run: str | Path, rpr_run: str | Path, device: str = "cpu") -> NoiseModel:
     """The noise model from the APR's and RPR's errors on the held-out validation windows."""
-    from vipr.geometry import quaternion_to_matrix, relative_pose
-    from vipr.models.loading import load_stage
-    from vipr.models.pe_inputs import cache_key, compute_window_predictions, load_or_compute
-
     apr_run, rpr_run = Path(apr_run), Path(rpr_run)
     apr_checkpoint, rpr_checkpoint = apr_run / "checkpoints" / "last.ckpt", rpr_run / "checkpoints" / "last.ckpt"
     for flag, path in (("--apr", apr_checkpoint), ("--rpr", rpr_checkpoint)):
         if not path.is_file():
             raise ConfigError(f"{flag} {path.parent.parent}: no checkpoints/last.ckpt (needed to estimate the noise "
                               "on the validation frames; or pass --noise FILE)")
+    # Imported only here: the data and flow modules take seconds to import.
+    from vipr.geometry import quaternion_to_matrix, relative_pose
+    from vipr.models.loading import load_stage
+    from vipr.models.pe_inputs import cache_key, compute_window_predictions, load_or_compute
     data = _data_module(apr_run, rpr_checkpoint, apr_checkpoint)
     data.setup("fit")
     windows = data.windows("validation")

@@ -1,0 +1,197 @@
+"""Accuracy against the paper's baselines and a classical fusion, on the synthetic presets.
+
+    python benchmarks/accuracy.py [--quick] [--presets industry2 industry3 sevenscenes] [--threads N]
+
+Per preset: the data (``vipr synth``), then ``vipr.pipeline.pipeline`` on a pipeline YAML written
+here (stages apr, rpr, pe, posenet, apr_lstm, e2e, each from its ``configs/*_quickstart.yaml``
+with the preset's data root and this script's sizes and epochs as ``arguments:``), then the
+classical fusion (:mod:`vipr.fusion`: EKF at ViPR's one-frame look-ahead, and the RTS smoother
+over the whole sequence) on the pipeline's apr and rpr runs, then ``vipr.report.build_report``
+over all of them. Prints the paper's Table 1 per preset and a summary with the improvement
+columns; writes ``benchmarks/results/accuracy.json`` (``accuracy_quick.json`` with ``--quick``):
+one report.json-shaped object per preset, with a ``benchmark`` entry (machine, load, sizes,
+epochs, wall time).
+
+``--quick`` (a CPU, ≲15 minutes on idle cores): 64×48 images, 32² crops, tens of frames per sequence, a few epochs:
+figures from undertrained networks on a few hundred frames, to exercise every method end to
+end. The full mode (a GPU): the presets at their own size and length, more epochs.
+Finished stages are skipped on a rerun (the pipeline's done.json); ``--redo`` retrains.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+PRESETS = ("industry2", "industry3", "sevenscenes")
+STAGES = ("apr", "rpr", "pe", "posenet", "apr_lstm", "e2e")
+
+# --quick: frames per sequence (industry2 has 3 cameras, industry3 4 cameras and 2 training
+# drives, sevenscenes 1 camera and 2 training sequences), so a few hundred frames each, 32² crops,
+# every second training window per epoch (stride 2) and no loader workers (on 2 busy cores the
+# worker processes only compete with training).
+QUICK_DATA = {"industry2": {"frames": 80, "width": 64, "height": 48},
+              "industry3": {"frames": 40, "width": 64, "height": 48},
+              "sevenscenes": {"frames": 100, "width": 64, "height": 48}}
+QUICK_IMAGES = {"short_side": 32, "crop": 32}
+QUICK_EPOCHS = {"apr": 4, "posenet": 4, "apr_lstm": 4, "rpr": 10, "pe": 40, "e2e": 1}
+QUICK_LOADER = {"stride": 2, "num_workers": 0}
+FULL_IMAGES = {"short_side": 72, "crop": 64}
+FULL_EPOCHS = {"apr": 60, "posenet": 60, "apr_lstm": 60, "rpr": 40, "pe": 80, "e2e": 5}
+FULL_LOADER = {"stride": 1, "num_workers": 4}
+# A larger held-out tail than the default 0.1: the fusion's noise and the PE's remedy are
+# calibrated on it, and --quick sequences are short.
+HOLDOUT = 0.2
+IMAGE_STAGES = ("apr", "posenet", "apr_lstm", "e2e")
+
+
+def load_average() -> float:
+    return os.getloadavg()[0]
+
+
+def stage_arguments(stage: str, images: dict, epochs: dict, loader: dict, accelerator: str) -> list[str]:
+    arguments = ["--trainer.max_epochs", str(epochs[stage]), "--trainer.accelerator", accelerator,
+                 "--data.init_args.holdout_fraction", str(HOLDOUT), "--trainer.enable_progress_bar", "false"]
+    arguments += [item for key, value in loader.items() for item in (f"--data.init_args.{key}", str(value))]
+    if stage in IMAGE_STAGES:
+        arguments += ["--data.init_args.short_side", str(images["short_side"]),
+                      "--data.init_args.crop", str(images["crop"])]
+    return arguments
+
+
+def pipeline_yaml(preset: str, root: Path, out: Path, images: dict, epochs: dict, loader: dict,
+                  accelerator: str) -> str:
+    import yaml
+
+    config = {
+        "name": preset, "out": str(out), "data": {"root": str(root), "preset": preset, "seed": 0},
+        "stages": {stage: [str(REPO / "configs" / f"{stage}_quickstart.yaml")] for stage in STAGES},
+        "arguments": {stage: stage_arguments(stage, images, epochs, loader, accelerator) for stage in STAGES},
+    }
+    return yaml.safe_dump(config, sort_keys=False)
+
+
+def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerator: str, redo: bool) -> dict:
+    from vipr.fusion import fuse_runs, method_name
+    from vipr.pipeline import pipeline
+    from vipr.report import build_report, markdown
+    from vipr.synth import synth
+
+    started = time.monotonic()
+    load_start = load_average()
+    root, out = data_base / preset, base / preset
+    sizes = QUICK_DATA[preset] if quick else {}
+    if not root.is_dir():
+        print(f"[accuracy] {preset}: generating {root} {sizes or '(full preset)'}", flush=True)
+        synth(preset=preset, out=str(root), seed=0, progress=False, **sizes)
+    if redo and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    images, epochs, loader = (QUICK_IMAGES, QUICK_EPOCHS, QUICK_LOADER) if quick else (FULL_IMAGES, FULL_EPOCHS,
+                                                                                      FULL_LOADER)
+    config = out / "pipeline.yaml"
+    config.write_text(pipeline_yaml(preset, root, out, images, epochs, loader, accelerator))
+    pipeline(str(config))
+    timings = {"pipeline_s": round(time.monotonic() - started, 1)}
+    fusion_folders = []
+    for lag in (1, None):
+        folder = out / method_name(lag)
+        fusion_started = time.monotonic()
+        metrics = fuse_runs(out / "apr", out / "rpr", folder, lag=lag,
+                            device="cuda" if accelerator == "gpu" else "cpu")
+        timings[f"{method_name(lag)}_s"] = round(time.monotonic() - fusion_started, 1)
+        print(f"[accuracy] {preset}: {metrics['method']} median {metrics['position_median_m']:.3f} m / "
+              f"{metrics['orientation_median_deg']:.2f}°", flush=True)
+        fusion_folders.append(folder)
+    report = build_report([out / stage for stage in STAGES] + fusion_folders, out, data=str(root), dataset=preset)
+    print(markdown(report), end="", flush=True)
+    report["benchmark"] = {
+        "mode": "quick" if quick else "full", "data": {"root": str(root), **sizes},
+        "images": images, "epochs": epochs, "loader": loader, "holdout_fraction": HOLDOUT, "accelerator": accelerator,
+        "wall_s": round(time.monotonic() - started, 1), **timings,
+        "load_average_start": round(load_start, 2), "load_average_end": round(load_average(), 2),
+        "noise": json.loads((out / "fusion_ekf" / "metrics.json").read_text())["noise"],
+    }
+    return report
+
+
+def median_position(report: dict, method: str) -> float | None:
+    values = report["methods"].get(method)
+    return None if values is None else values["overall"]["position_median_m"]
+
+
+def gain(reference: float | None, value: float | None) -> str:
+    if reference is None or value is None or reference <= 0:
+        return "–"
+    return f"{100.0 * (reference - value) / reference:+.1f} %"
+
+
+def summary(reports: dict[str, dict]) -> str:
+    from vipr.report import METHOD_TITLES, ordered
+
+    methods = []
+    for report in reports.values():
+        methods += [name for name in ordered(report["methods"]) if name not in methods]
+    header = ["preset", *(METHOD_TITLES.get(name, name) for name in methods),
+              "ViPR vs APR-only", "EKF vs APR-only", "ViPR vs EKF"]
+    lines = ["Median position error (m) / orientation error (°), overall test split:", "",
+             "| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for preset, report in reports.items():
+        cells = []
+        for name in methods:
+            values = report["methods"].get(name, {}).get("overall")
+            cells.append(f"{values['position_median_m']:.2f} / {values['orientation_median_deg']:.1f}" if values else "–")
+        apr, vipr, ekf = (median_position(report, name) for name in ("apr", "vipr", "fusion_ekf"))
+        lines.append("| " + " | ".join([preset, *cells, gain(apr, vipr), gain(apr, ekf), gain(ekf, vipr)]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="small data and few epochs (a CPU, ≲15 min)")
+    parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS)
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads (default 1: on busy cores more threads spin and stall)")
+    parser.add_argument("--accelerator", default="cpu", choices=["cpu", "gpu", "auto"])
+    parser.add_argument("--out", help="run folders (default runs/accuracy[-quick]/<preset>)")
+    parser.add_argument("--data", help="dataset folders (default data/accuracy[-quick]/<preset>)")
+    parser.add_argument("--redo", action="store_true", help="retrain every stage (remove the run folders first)")
+    parser.add_argument("--json", help="result file (default benchmarks/results/accuracy[_quick].json)")
+    options = parser.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(options.threads)
+    suffix = "-quick" if options.quick else ""
+    base = Path(options.out or REPO / "runs" / f"accuracy{suffix}")
+    data_base = Path(options.data or REPO / "data" / f"accuracy{suffix}")
+    result_path = Path(options.json or REPO / "benchmarks" / "results" /
+                       f"accuracy{'_quick' if options.quick else ''}.json")
+    started = time.monotonic()
+    print(f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores, {options.threads} torch threads, "
+          f"accelerator {options.accelerator}, torch {torch.__version__}, load average {load_average():.2f}, "
+          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, mode {'quick' if options.quick else 'full'}",
+          flush=True)
+    reports = {}
+    for preset in options.presets:
+        reports[preset] = run_preset(preset, options.quick, base, data_base, options.accelerator, options.redo)
+    text = summary(reports)
+    print("\n" + text, end="")
+    print(f"total {time.monotonic() - started:.0f} s, load average {load_average():.2f}; written {result_path}")
+    from vipr.io import atomic_write_json
+
+    previous = json.loads(result_path.read_text()) if result_path.is_file() else {}
+    atomic_write_json(result_path, {**previous, **reports})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(REPO / "src"))
+    sys.exit(main())
