@@ -8,8 +8,7 @@ with the preset's data root and this script's sizes and epochs as ``arguments:``
 classical fusion (:mod:`vipr.fusion`: EKF at ViPR's one-frame look-ahead, and the RTS smoother
 over the whole sequence) on the pipeline's apr and rpr runs, then ``vipr.report.build_report``
 over all of them. Prints the paper's Table 1 per preset and a summary with the improvement
-columns; writes ``benchmarks/results/accuracy.json`` (``accuracy_quick.json`` with ``--quick``):
-one report.json-shaped object per preset, with a ``benchmark`` entry (machine, load, sizes,
+columns; writes ``benchmarks/results/accuracy.json``: one report.json-shaped object per preset, with a ``benchmark`` entry (machine, load, sizes,
 epochs, wall time).
 
 ``--quick`` (a CPU, ≲15 minutes on idle cores): 64×48 images, 32² crops, tens of frames per sequence, a few epochs:
@@ -35,14 +34,13 @@ STAGES = ("apr", "rpr", "pe", "posenet", "apr_lstm", "e2e")
 
 # --quick: frames per sequence (industry2 has 3 cameras, industry3 4 cameras and 2 training
 # drives, sevenscenes 1 camera and 2 training sequences), so a few hundred frames each, 32² crops,
-# every second training window per epoch (stride 2) and no loader workers (on 2 busy cores the
-# worker processes only compete with training).
+# and no loader workers (on 2 busy cores the worker processes only compete with training).
 QUICK_DATA = {"industry2": {"frames": 80, "width": 64, "height": 48},
               "industry3": {"frames": 40, "width": 64, "height": 48},
               "sevenscenes": {"frames": 100, "width": 64, "height": 48}}
 QUICK_IMAGES = {"short_side": 32, "crop": 32}
-QUICK_EPOCHS = {"apr": 4, "posenet": 4, "apr_lstm": 4, "rpr": 10, "pe": 40, "e2e": 1}
-QUICK_LOADER = {"stride": 2, "num_workers": 0}
+QUICK_EPOCHS = {"apr": 8, "posenet": 8, "apr_lstm": 8, "rpr": 30, "pe": 60, "e2e": 2}
+QUICK_LOADER = {"stride": 1, "num_workers": 0}
 FULL_IMAGES = {"short_side": 72, "crop": 64}
 FULL_EPOCHS = {"apr": 60, "posenet": 60, "apr_lstm": 60, "rpr": 40, "pe": 80, "e2e": 5}
 FULL_LOADER = {"stride": 1, "num_workers": 4}
@@ -163,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", help="run folders (default runs/accuracy[-quick]/<preset>)")
     parser.add_argument("--data", help="dataset folders (default data/accuracy[-quick]/<preset>)")
     parser.add_argument("--redo", action="store_true", help="retrain every stage (remove the run folders first)")
-    parser.add_argument("--json", help="result file (default benchmarks/results/accuracy[_quick].json)")
+    parser.add_argument("--json", help="result file (default benchmarks/results/accuracy.json; presets merged in)")
     options = parser.parse_args(argv)
 
     import torch
@@ -172,8 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     suffix = "-quick" if options.quick else ""
     base = Path(options.out or REPO / "runs" / f"accuracy{suffix}")
     data_base = Path(options.data or REPO / "data" / f"accuracy{suffix}")
-    result_path = Path(options.json or REPO / "benchmarks" / "results" /
-                       f"accuracy{'_quick' if options.quick else ''}.json")
+    # One file for both modes: each preset's "benchmark" entry says which mode wrote it.
+    result_path = Path(options.json or REPO / "benchmarks" / "results" / "accuracy.json")
     started = time.monotonic()
     print(f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores, {options.threads} torch threads, "
           f"accelerator {options.accelerator}, torch {torch.__version__}, load average {load_average():.2f}, "

@@ -85,6 +85,23 @@ def test_the_smoother_beats_the_causal_filter_and_bad_odometry_is_not_trusted():
     assert fused < 1.1 * error(p_abs)
 
 
+def test_a_validation_bias_of_the_odometry_is_removed():
+    positions, rotations = trajectory()
+    p_abs, R_abs = noisy_absolute(positions, rotations, 0.5, 5.0, seed=12)
+    dp, dR = exact_relative(positions, rotations)
+    # Every relative pose 2 cm too long forward and turned 0.2° about the optical axis.
+    bias_p, bias_r = np.array([0.0, 0.0, 0.02]), np.array([0.0, 0.0, np.radians(0.2)])
+    biased_dp, biased_dR = dp + bias_p, dR @ so3_exp(bias_r)
+    noise = noise_from_residuals([(p_abs, R_abs, positions, rotations)], [(biased_dp, biased_dR, dp, dR)])
+    np.testing.assert_allclose(noise.relative_position_bias, bias_p, atol=1e-9)
+    np.testing.assert_allclose(noise.relative_rotation_bias, bias_r, atol=1e-6)
+    corrected = NoiseModel(**{**NOISE.as_dict(), "relative_position_bias": list(bias_p),
+                              "relative_rotation_bias": list(bias_r)})
+    error = lambda noise: np.median(np.linalg.norm(  # noqa: E731
+        fuse_sequence(p_abs, R_abs, biased_dp, biased_dR, noise, lag=None)[0] - positions, axis=1))
+    assert error(corrected) < 0.5 * error(NOISE)
+
+
 def test_a_gap_restarts_from_the_absolute_pose():
     positions, rotations = trajectory(40)
     p_abs, R_abs = noisy_absolute(positions, rotations, 0.5, 5.0, seed=3)

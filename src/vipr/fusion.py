@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -124,6 +124,11 @@ class NoiseModel:
             error variance in the correlated part (the rest is white).
         relative_position_std: RPR Δp error per camera axis (m), ``[x, y, z]``.
         relative_rotation_std: RPR Δq error per rotation-vector component (rad).
+        relative_position_bias, relative_rotation_bias: the RPR's mean Δp error (m, camera axes)
+            and mean rotation error (rotation vector, rad, ``log(ΔR_trueᵀ ΔR̂)``) on the validation
+            pairs, subtracted from every relative pose before fusing: a constant odometry bias
+            integrates linearly, which the random-walk model cannot absorb. The two ``*_std``
+            are then the spread about these means.
         source: where the figures come from (e.g. ``validation windows of runs/x/apr``).
         samples: frames (APR) and pairs (RPR) they were measured on.
     """
@@ -136,6 +141,8 @@ class NoiseModel:
     rotation_correlation: float = 0.0
     position_correlated_fraction: float = 0.0
     rotation_correlated_fraction: float = 0.0
+    relative_position_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    relative_rotation_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     source: str = "given"
     samples: int = 0
 
@@ -145,8 +152,9 @@ class NoiseModel:
     def check(self) -> None:
         values = [*self.absolute_position_std, self.absolute_rotation_std, *self.relative_position_std,
                   self.relative_rotation_std]
-        if len(self.absolute_position_std) != 3 or len(self.relative_position_std) != 3:
-            raise ConfigError("noise model: position standard deviations need 3 values (x, y, z)")
+        if any(len(values) != 3 for values in (self.absolute_position_std, self.relative_position_std,
+                                               self.relative_position_bias, self.relative_rotation_bias)):
+            raise ConfigError("noise model: per-axis standard deviations and biases need 3 values (x, y, z)")
         if not all(math.isfinite(value) and value > 0 for value in values):
             raise ConfigError(f"noise model: standard deviations must be finite and > 0, got {values}")
         for value in (self.position_correlation, self.rotation_correlation, self.position_correlated_fraction,
@@ -212,6 +220,10 @@ def noise_from_residuals(
     # Root mean squares (the bias of unseen frames is part of the error, not removed); a floor
     # keeps a perfect stage from giving a singular filter.
     rms = lambda x, floor: float(max(math.sqrt(float(np.mean(x**2))), floor))  # noqa: E731
+    # The RPR's mean error is removed (and its spread about the mean kept); the APR's is not: an
+    # APR bias on unseen frames differs from place to place, and the AR(1) part models it.
+    dp_bias, dr_bias = dp_errors.mean(axis=0), dr_errors.mean(axis=0)
+    dp_errors, dr_errors = dp_errors - dp_bias, dr_errors - dr_bias
     position_phi, position_share = _ar1_plus_white(position_series)
     rotation_phi, rotation_share = _ar1_plus_white(rotation_series)
     return NoiseModel(
@@ -221,6 +233,7 @@ def noise_from_residuals(
         relative_rotation_std=rms(dr_errors, 1e-6),
         position_correlation=position_phi, rotation_correlation=rotation_phi,
         position_correlated_fraction=position_share, rotation_correlated_fraction=rotation_share,
+        relative_position_bias=[float(v) for v in dp_bias], relative_rotation_bias=[float(v) for v in dr_bias],
         source=source, samples=frames,
     )
 
@@ -269,6 +282,10 @@ def fuse_sequence(
         raise ValueError(f"relative poses must have shapes ({n - 1}, 3) and ({n - 1}, 3, 3), got {dp.shape}, {dR.shape}")
     connected = np.ones(n - 1, bool) if connected is None else np.asarray(connected, bool)
     noise.check()
+    # The RPR's validation bias removed: ΔR_true = ΔR̂ exp(−e), Δp_true = Δp̂ − e_p.
+    dp = np.asarray(dp, np.float64) - np.asarray(noise.relative_position_bias)
+    unbias = so3_exp(-np.asarray(noise.relative_rotation_bias, np.float64))
+    dR = np.asarray(dR, np.float64) @ unbias
     var_p = np.asarray(noise.absolute_position_std) ** 2
     var_r = noise.absolute_rotation_std ** 2
     a_p, a_r = noise.position_correlated_fraction, noise.rotation_correlated_fraction
