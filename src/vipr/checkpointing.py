@@ -53,6 +53,10 @@ class NonFiniteError(ViprError):
     """A loss, gradient or weight is NaN or infinite (the CLI prints it and exits 2)."""
 
 
+class UnreadableCheckpoint(ConfigError):
+    """A checkpoint file that exists but does not load (cut short, garbled): not a refused pickle."""
+
+
 def non_finite_tensors(state_dict: dict[str, Any]) -> list[str]:
     """Names of the floating-point tensors in ``state_dict`` that hold a NaN or an infinity."""
     return [name for name, value in state_dict.items()
@@ -108,7 +112,7 @@ def load_weights_only(path: str | Path, map_location: Any = "cpu") -> dict:
         first_line = (str(error).strip().splitlines() or ["unpickling refused"])[0]
         raise ConfigError(f"ckpt_path {path}: refused, not a weights-only checkpoint ({first_line})") from None
     except (RuntimeError, EOFError, OSError, ValueError) as error:
-        raise ConfigError(f"ckpt_path {path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
+        raise UnreadableCheckpoint(f"ckpt_path {path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
     if not isinstance(checkpoint, dict):
         raise ConfigError(f"ckpt_path {path}: not a Lightning checkpoint (a {type(checkpoint).__name__}, "
                           "expected a dict with a state_dict)")
@@ -172,9 +176,10 @@ class AtomicCheckpointIO(CheckpointIO):
         location = map_location if map_location is not None else "cpu"
         try:
             return load_weights_only(path, location)
-        except ConfigError as error:
+        except UnreadableCheckpoint as error:
+            # Only a damaged file falls back; a pickled one is refused, never worked around.
             backup = backup_path(path)
-            if not path.is_file() or "refused" in str(error) or not backup.is_file():
+            if not backup.is_file():
                 raise
             logger.warning("%s; loading the previous checkpoint %s instead", error, backup)
             return load_weights_only(backup, location)

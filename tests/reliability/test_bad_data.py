@@ -93,3 +93,26 @@ def test_image_and_gap_checks(tmp_path):
     assert frame_gaps(every_other) == [f"{every_other[4]}: 1 frame missing before it (frame 6 → 10, the stream's step "
                                        "is 2); a window would span the gap"]
     assert frame_gaps([tmp_path / "left.png", tmp_path / "right.png"]) == []  # names without numbers
+
+
+def test_images_that_passed_are_only_stat_ed_next_time(tmp_path, monkeypatch):
+    import builtins
+
+    root = write_industry_csv(tmp_path / "csv", {"drive": {"cam0": known_poses(6)}}, image_size=16)
+    cache = tmp_path / "cache"
+    sequences = read_validated(root, "csv", "train", cache_dir=cache)
+    images = {str(path) for path in sequences[0].images}
+    opened = []
+    real_open = builtins.open
+    monkeypatch.setattr(builtins, "open", lambda file, *a, **k: (opened.append(str(file)), real_open(file, *a, **k))[1])
+    read_validated(root, "csv", "train", cache_dir=cache)
+    assert not images & set(opened)
+    # A file changed since (even with its old size and mtime put back) is checked again.
+    image = sequences[0].images[3]
+    stat = image.stat()
+    image.write_bytes(b"\x00" * stat.st_size)
+    import os
+
+    os.utime(image, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    with pytest.raises(DataError, match=f"{image}: not a PNG image"):
+        read_validated(root, "csv", "train", cache_dir=cache)

@@ -3,7 +3,8 @@
 every resume succeeds; the last run finishes.
 
 Children are forked from the test process (already importing torch and Lightning), so that a kill
-costs about a second; `VIPR_KILLS=200 pytest -m slow tests/reliability/test_kill_fuzz.py` runs longer.
+costs about a second; `VIPR_KILLS=200 pytest -m slow tests/reliability/test_kill_fuzz.py` runs the long
+fuzz (200 kills: about 2 minutes here).
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ def test_twenty_kills_leave_loadable_checkpoints_and_resume(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.skipif("VIPR_KILLS" not in os.environ, reason="set VIPR_KILLS=<number of kills> to run the long fuzz")
 def test_many_kills(tmp_path):
-    kills = int(os.environ.get("VIPR_KILLS", "200"))
+    kills = int(os.environ["VIPR_KILLS"])
     assert kill_fuzz(tmp_path, kills=kills, seed=1)["kills"] == kills

@@ -186,7 +186,7 @@ class PoseDataModule(LightningDataModule):
     def _read(self, split: Literal["train", "test"]) -> list[Sequence]:
         if not self.root.is_dir():
             raise DataError(f"data.root {self.root}: no such folder (generate one with `vipr synth --out {self.root}`)")
-        return read_validated(self.root, self.format, split, self.scenes, self.validate)
+        return read_validated(self.root, self.format, split, self.scenes, self.validate, self.cache_dir)
 
     def setup(self, stage: str) -> None:
         if stage in ("fit", "validate") and "train" not in self.sequences:

@@ -28,17 +28,19 @@ class ResumableSampler(Sampler[int]):
         batch_size: the loader's batch size (to turn completed batches into skipped indices).
         seed: base seed (the run's ``seed_everything``).
         progress: ``() -> (epoch, completed batches of that epoch to skip)``, asked when an
-            epoch's iteration begins.
+            epoch's iteration begins; None from it (no trainer: a plain loop over the loader)
+            counts the iterations as epochs instead.
         shuffle: False keeps the dataset order (only the skipping applies).
     """
 
-    def __init__(self, size: int, batch_size: int, seed: int, progress: Callable[[], tuple[int, int]],
+    def __init__(self, size: int, batch_size: int, seed: int, progress: Callable[[], tuple[int, int] | None],
                  shuffle: bool = True):
         self.size = size
         self.batch_size = batch_size
         self.seed = seed
         self.progress = progress
         self.shuffle = shuffle
+        self.iterations = 0
 
     def __len__(self) -> int:
         return self.size
@@ -51,7 +53,9 @@ class ResumableSampler(Sampler[int]):
         return torch.randperm(self.size, generator=generator)
 
     def __iter__(self) -> Iterator[int]:
-        epoch, done = self.progress()
+        progress = self.progress()
+        epoch, done = progress if progress is not None else (self.iterations, 0)
+        self.iterations += 1
         return iter(self.order(epoch)[done * self.batch_size:].tolist())
 
 
@@ -69,10 +73,10 @@ class ResumableDataLoader(DataLoader):
         pass
 
 
-def trainer_progress(trainer) -> tuple[int, int]:
-    """``(epoch, completed batches to skip)`` of ``trainer``'s fit loop; ``(0, 0)`` without one."""
+def trainer_progress(trainer) -> tuple[int, int] | None:
+    """``(epoch, completed batches to skip)`` of ``trainer``'s fit loop; None without one."""
     if trainer is None:
-        return 0, 0
+        return None
     loop = trainer.fit_loop
     # Only the trainer's own training iteration resumes; another pass over the training data
     # (the APR's batch-norm re-estimation during validation) starts at the epoch's beginning.

@@ -13,6 +13,10 @@ reads a split with the format's reader and then checks, without decoding anythin
 * every camera stream: frame numbers (the last digit run of the file name) advance by one steady
   step; a larger step is a missing frame, which would make a window of 4 span 5 frames.
 
+Images that passed are remembered in ``<cache_dir>/validated-images.json`` by size, mtime and
+ctime (as the flow cache's image index does), so a later run, a resumed one or another stage
+only stats them: from then on no image is opened before the batches need it.
+
 All problems of a split are gathered into one :class:`~vipr.errors.DataError`, one line each,
 also when the reader itself refuses the split (its problems, and then those of every image file
 under the root, grouped by folder). The checks depend only on the files, so every DDP rank
@@ -21,6 +25,9 @@ reaches the same verdict.
 
 from __future__ import annotations
 
+import json
+import logging
+import os
 import re
 from collections import Counter
 from collections.abc import Iterable
@@ -32,6 +39,9 @@ import torch
 from vipr.data.readers import Format, read_sequences
 from vipr.data.records import Sequence
 from vipr.errors import DataError
+from vipr.io import atomic_write_json
+
+logger = logging.getLogger(__name__)
 
 Mode = Literal["quick", "decode", "off"]
 MODES = ("quick", "decode", "off")
@@ -45,6 +55,46 @@ _SIGNATURES = {
 }
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 _NUMBER = re.compile(r"(\d+)(?!.*\d)")
+VALIDATED_FILE = "validated-images.json"
+_FORMAT = "vipr-validated-images-v1"
+
+
+class ValidatedImages:
+    """Images that passed :func:`check_image`: ``path → (size, mtime_ns, ctime_ns, mode)``, kept in ``folder``.
+
+    ``folder`` None keeps nothing (every run checks every image). A file that changed since (any
+    of the three differs) is checked again; a ``decode`` pass also counts for ``quick``.
+    """
+
+    def __init__(self, folder: str | Path | None):
+        self.path = Path(folder) / VALIDATED_FILE if folder is not None else None
+        self.rows: dict[str, list] = {}
+        self.changed = False
+        if self.path is not None and self.path.is_file():
+            try:
+                content = json.loads(self.path.read_text())
+                if content.get("format") == _FORMAT:
+                    self.rows = dict(content["rows"])
+            except (OSError, ValueError, KeyError, TypeError, AttributeError) as error:
+                logger.warning("ignoring unreadable %s (%s); every image is checked again", self.path, error)
+
+    def passed(self, path: str, stat: os.stat_result, mode: str) -> bool:
+        row = self.rows.get(path)
+        return (row is not None and row[:3] == [stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns]
+                and row[3] in ("decode", mode))
+
+    def record(self, path: str, stat: os.stat_result, mode: str) -> None:
+        self.rows[path] = [stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns, mode]
+        self.changed = True
+
+    def save(self) -> None:
+        if self.path is None or not self.changed:
+            return
+        try:
+            atomic_write_json(self.path, {"format": _FORMAT, "rows": self.rows})
+        except OSError as error:  # a read-only cache folder costs only the checks next time
+            logger.warning("cannot write %s (%s)", self.path, error)
+        self.changed = False
 
 
 def check_image(path: str | Path, decode: bool = False) -> str | None:
@@ -112,14 +162,28 @@ def frame_gaps(paths: list[Path]) -> list[str]:
     return problems
 
 
-def validate_sequences(sequences: Iterable[Sequence], mode: Mode = "quick") -> list[str]:
-    """One ``<file>: <reason>`` line per problem of these camera streams (empty when all is well)."""
+def validate_sequences(sequences: Iterable[Sequence], mode: Mode = "quick",
+                       validated: ValidatedImages | None = None) -> list[str]:
+    """One ``<file>: <reason>`` line per problem of these camera streams (empty when all is well).
+
+    ``validated``: images known to have passed (stat only); those that pass now are added.
+    """
+    validated = validated if validated is not None else ValidatedImages(None)
     problems: list[str] = []
     for sequence in sequences:
         for path in sequence.images:
+            key = os.path.abspath(path)
+            try:
+                stat = os.stat(key)
+            except OSError:
+                stat = None
+            if stat is not None and validated.passed(key, stat, mode):
+                continue
             reason = check_image(path, decode=mode == "decode")
             if reason is not None:
                 problems.append(f"{path}: {reason}")
+            elif stat is not None:
+                validated.record(key, stat, mode)
         poses = torch.cat([sequence.positions, sequence.quaternions], dim=-1)
         finite = torch.isfinite(poses).all(dim=-1)
         unit = (sequence.quaternions.norm(dim=-1) - 1).abs() < 1e-3
@@ -150,8 +214,10 @@ def scan_images(root: Path, mode: Mode = "quick") -> list[str]:
 
 
 def read_validated(root: str | Path, format: Format, split: str, scenes: list[str] | None = None,
-                   mode: Mode = "quick") -> list[Sequence]:
+                   mode: Mode = "quick", cache_dir: str | Path | None = None) -> list[Sequence]:
     """:func:`~vipr.data.readers.read_sequences`, then :func:`validate_sequences`; one DataError listing every problem.
+
+    ``cache_dir``: where :class:`ValidatedImages` remembers the images that passed (None: nowhere).
 
     Raises:
         DataError: a single reader problem as the reader words it; several problems as one
@@ -172,7 +238,9 @@ def read_validated(root: str | Path, format: Format, split: str, scenes: list[st
         raise DataError(_report(root, split, problems)) from None
     if mode == "off":
         return sequences
-    problems = validate_sequences(sequences, mode)
+    validated = ValidatedImages(cache_dir)
+    problems = validate_sequences(sequences, mode, validated)
+    validated.save()
     if problems:
         raise DataError(_report(root, split, problems))
     return sequences
