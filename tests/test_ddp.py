@@ -46,7 +46,9 @@ def run_ddp(command: str, args: list[str], probe_dir: Path) -> None:
     env = {**os.environ, "PROBE_DIR": str(probe_dir), "WANDB_MODE": "disabled"}
     done = subprocess.run([sys.executable, str(PROBE), command, *args, *DDP], cwd=probe_dir, env=env,
                           capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-3000:]
+    # Each rank's traceback ends in its error line; the last of them name what failed.
+    errors = [line for line in done.stderr.splitlines() if "Error" in line or "error:" in line]
+    assert done.returncode == 0, "\n".join(errors[-6:]) or done.stderr[-3000:]
 
 
 def validation_medians(run: Path) -> list[float]:
