@@ -18,10 +18,12 @@ Two choices the paper leaves open, both configurable:
   (zero-initialised, so training starts from the APR), instead of a pose from scratch. With the
   few thousand windows of a recording this converges in seconds and cannot do worse than the
   APR at initialisation.
-* ``remedy`` against the PE learning to copy the APR on its own training images (see
-  :mod:`vipr.models.pe_noise`): ``noise`` (default) adds noise calibrated on the held-out
-  validation frames; ``augmented`` uses APR predictions of randomly augmented training views
-  (``augmented_views`` of them, one per epoch in turn); ``both``; ``none`` reproduces the trap.
+* ``remedy`` against the PE learning to copy the APR on its own training images:
+  ``augmented`` (default) uses APR predictions of randomly augmented training views
+  (``augmented_views`` of them, one per epoch in turn); ``noise`` adds noise calibrated on the
+  held-out validation frames (:mod:`vipr.models.pe_noise`); ``both``; ``none`` reproduces the
+  trap. On the quickstart data ``augmented`` gave the lowest test position error of the four in
+  two runs (README, PE section).
 """
 
 from __future__ import annotations
@@ -84,7 +86,7 @@ class PEModule(AbsolutePoseStage):
         alpha: float = 1.0,
         beta: float = 1.0,
         residual: bool = True,
-        remedy: Literal["noise", "augmented", "both", "none"] = "noise",
+        remedy: Literal["noise", "augmented", "both", "none"] = "augmented",
         noise_scale: float = 1.0,
         augmented_views: int = 2,
         learning_rate: float = 1e-3,

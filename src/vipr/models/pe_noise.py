@@ -7,8 +7,10 @@ unseen inputs are: the APR's errors on the held-out validation frames (frames th
 trained on) are compared with its errors on training frames, and Gaussian noise makes up the
 difference during PE training:
 
-* positions: per world axis, ``σ² = max(0, var(val residual) − var(train residual))``;
-* orientations: a random rotation vector, per component ``σ_r² = max(0, E[θ_val²] − E[θ_train²]) / 3``;
+* positions: per world axis, ``σ² = max(0, s_val² − s_train²)`` with s the robust spread
+  (1.4826 × median absolute deviation) of the residuals;
+* orientations: a random rotation vector, per component ``σ_r² = max(0, σ_val² − σ_train²)`` with
+  σ = median rotation angle / 1.5382 (the median of a Maxwell distribution);
 * APR errors of neighbouring frames are strongly correlated (nearly the same image), so the
   noise of a window's three frames shares a common part: ``ε_n = √ρ·c + √(1−ρ)·e_n`` with ρ the
   lag-one correlation of the validation residuals.
@@ -66,6 +68,21 @@ class InputNoise:
         return noisy_p, quaternion_multiply(quaternion_normalize(q), rotation)
 
 
+# Median of |v| for v ~ N(0, σ² I₃) (a Maxwell distribution) is 1.5382 σ.
+MAXWELL_MEDIAN = 1.5382
+
+
+def robust_std(values: torch.Tensor) -> torch.Tensor:
+    """Per-column standard deviation from the median absolute deviation, ``(N, D)`` → ``(D,)``."""
+    median = values.median(dim=0).values
+    return 1.4826 * (values - median).abs().median(dim=0).values
+
+
+def rotation_std_from_angles(angles: torch.Tensor) -> torch.Tensor:
+    """σ per rotation-vector component of isotropic Gaussian rotations with these angles (robust)."""
+    return angles.reshape(-1).median() / MAXWELL_MEDIAN
+
+
 def _rotation_angles(q_hat: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
     """Angles (radians) of the rotations between ``q_hat`` and ``q``, ``(..., 4)`` → ``(...)``."""
     difference = quaternion_hemisphere(quaternion_multiply(quaternion_conjugate(quaternion_normalize(q)),
@@ -84,10 +101,11 @@ def calibrate(train: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tenso
     (tp_hat, tq_hat, tp, tq), (vp_hat, vq_hat, vp, vq) = train, validation
     train_residual = (tp_hat - tp).reshape(-1, 3).double()
     validation_residual = (vp_hat - vp).double()
-    position_var = validation_residual.reshape(-1, 3).var(dim=0) - train_residual.var(dim=0)
-    angle_train = _rotation_angles(tq_hat, tq).double()
-    angle_validation = _rotation_angles(vq_hat, vq).double()
-    rotation_var = (angle_validation.pow(2).mean() - angle_train.pow(2).mean()) / 3.0
+    # Robust spreads: a few gross APR failures (a view mistaken for another aisle, a 180° flip)
+    # would dominate variances and make the noise far larger than typical unseen errors.
+    position_var = (robust_std(validation_residual.reshape(-1, 3)).pow(2) - robust_std(train_residual).pow(2))
+    rotation_var = (rotation_std_from_angles(_rotation_angles(vq_hat, vq).double()) ** 2
+                    - rotation_std_from_angles(_rotation_angles(tq_hat, tq).double()) ** 2)
     # Lag-one correlation: frame t-1 against t within each validation window, over all axes.
     first = validation_residual[:, 0] - validation_residual[:, 0].mean(dim=0)
     second = validation_residual[:, 1] - validation_residual[:, 1].mean(dim=0)
