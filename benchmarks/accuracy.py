@@ -39,10 +39,12 @@ QUICK_DATA = {"industry2": {"frames": 80, "width": 64, "height": 48},
               "industry3": {"frames": 40, "width": 64, "height": 48},
               "sevenscenes": {"frames": 100, "width": 64, "height": 48}}
 QUICK_IMAGES = {"short_side": 32, "crop": 32}
-QUICK_EPOCHS = {"apr": 8, "posenet": 8, "apr_lstm": 8, "rpr": 30, "pe": 60, "e2e": 2}
+# The RPR and PE train on cached zone features / stage predictions in seconds an epoch (30 RPR
+# epochs: 8 s), the image stages take ~10 s an epoch: the small stages get many more epochs.
+QUICK_EPOCHS = {"apr": 8, "posenet": 8, "apr_lstm": 8, "rpr": 300, "pe": 150, "e2e": 2}
 QUICK_LOADER = {"stride": 1, "num_workers": 0}
 FULL_IMAGES = {"short_side": 72, "crop": 64}
-FULL_EPOCHS = {"apr": 60, "posenet": 60, "apr_lstm": 60, "rpr": 40, "pe": 80, "e2e": 5}
+FULL_EPOCHS = {"apr": 60, "posenet": 60, "apr_lstm": 60, "rpr": 300, "pe": 150, "e2e": 5}
 FULL_LOADER = {"stride": 1, "num_workers": 4}
 # A larger held-out tail than the default 0.1: the fusion's noise and the PE's remedy are
 # calibrated on it, and --quick sequences are short.

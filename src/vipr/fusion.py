@@ -116,7 +116,8 @@ class NoiseModel:
     """Standard deviations of the APR's and RPR's errors, and the APR errors' correlation.
 
     Attributes:
-        absolute_position_std: APR position error per world axis (m), ``[x, y, z]``.
+        absolute_position_std: APR position error per world axis (m), ``[x, y, z]`` (estimated:
+            the same for all three, see :func:`noise_from_residuals`).
         absolute_rotation_std: APR rotation error per rotation-vector component (rad).
         position_correlation, rotation_correlation: φ, the AR(1) coefficient of the correlated
             part of the APR's position / rotation errors from frame to frame (0: white).
@@ -227,7 +228,10 @@ def noise_from_residuals(
     position_phi, position_share = _ar1_plus_white(position_series)
     rotation_phi, rotation_share = _ar1_plus_white(rotation_series)
     return NoiseModel(
-        absolute_position_std=[rms(positions[:, axis], 1e-4) for axis in range(3)],
+        # One figure for the three axes: the held-out tail of a training sequence covers a small
+        # region (one lane of a zig-zag), so per-axis figures there describe its shape, not the
+        # APR's errors elsewhere (industry2 --quick: 4.4 m along the lane, 0.1 m across it).
+        absolute_position_std=[rms(positions, 1e-4)] * 3,
         absolute_rotation_std=rms(rotations, 1e-5),
         relative_position_std=[rms(dp_errors[:, axis], 1e-5) for axis in range(3)],
         relative_rotation_std=rms(dr_errors, 1e-6),
