@@ -14,3 +14,4 @@ stages:
   posenet: [configs/posenet_industry3.yaml]
   apr_lstm: [configs/apr_lstm_industry3.yaml]
   e2e: [configs/e2e_industry3.yaml]
+  fusion_ekf: []

@@ -16,5 +16,7 @@ stages:
   posenet: [configs/posenet_quickstart.yaml]
   apr_lstm: [configs/apr_lstm_quickstart.yaml]
   e2e: [configs/e2e_quickstart.yaml]
+  # A classical baseline none of the paper's methods has: an EKF fusing the tested APR and RPR runs.
+  fusion_ekf: []
 arguments:
   pe_no_remedy: [--model.init_args.remedy, none]

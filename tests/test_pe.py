@@ -28,10 +28,15 @@ def pipeline_run(synthetic_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("pipeline") / "runs"
     config = out.parent / "tiny.yaml"
     stages = "\n".join(f"  {stage}: [{CONFIGS / (stage.split('_no_')[0] + '_quickstart.yaml')}, {DEBUG}]"
-                       for stage in STAGES)
+                       for stage in STAGES) + "\n  fusion_ekf: []"
+    # A longer held-out tail than the default, so that the fusion's noise estimate has windows.
+    holdout = "--data.init_args.holdout_fraction, '0.2'"
+    arguments = {stage: holdout for stage in STAGES}
+    arguments["pe"] += ", --trainer.max_epochs, '3'"
+    arguments["pe_no_remedy"] += ", --model.init_args.remedy, none"
+    arguments = "\n".join(f"  {stage}: [{values}]" for stage, values in arguments.items())
     config.write_text(f"name: tiny\nout: {out}\ndata: {{root: {synthetic_root}}}\nstages:\n{stages}\n"
-                      "arguments:\n  pe_no_remedy: [--model.init_args.remedy, none]\n"
-                      "  pe: [--trainer.max_epochs, '3']\n")
+                      f"arguments:\n{arguments}\n")
     pipeline(str(config))
     return config, out
 
@@ -43,7 +48,8 @@ def test_pipeline_writes_the_report_and_every_stage(pipeline_run):
         checkpoint = torch.load(out / stage / "checkpoints" / "last.ckpt", weights_only=True)
         assert checkpoint["vipr_stage"] == stage.split("_no_")[0]
     report = json.loads((out / "report.json").read_text())
-    assert set(report["methods"]) == {"apr", "vipr", "vipr_no_remedy", "e2e"}
+    assert set(report["methods"]) == {"apr", "vipr", "vipr_no_remedy", "e2e", "fusion_ekf"}
+    assert (out / "fusion_ekf" / "done.json").is_file()
     for method in report["methods"].values():
         assert method["overall"]["position_median_m"] >= 0 and method["sequences"]
     apr, vipr = (report["methods"][name]["overall"]["position_median_m"] for name in ("apr", "vipr"))

@@ -11,6 +11,7 @@ when missing), an output folder and the stages, each a list of ``vipr fit`` conf
       rpr: [configs/rpr_quickstart.yaml]
       pe: [configs/pe_quickstart.yaml]          # needs apr and rpr
       posenet: [configs/posenet_quickstart.yaml]
+      fusion_ekf: []                            # the classical EKF fusion of the apr and rpr runs
     arguments: {pe: [--model.init_args.remedy, noise]}   # optional extra arguments per stage
 
 Every stage runs ``vipr fit`` then ``vipr test`` into its own run folder ``<out>/<stage>``, with
@@ -35,6 +36,9 @@ from vipr.io import atomic_write_json
 
 # Stages that start from the APR and RPR checkpoints.
 DEPENDENT = ("pe", "pe_no_remedy", "e2e")
+# Stages that are no training run: the classical fusion of the tested APR and RPR runs
+# (vipr.fusion, an extended Kalman filter); their config list is empty.
+CLASSICAL = ("fusion_ekf",)
 KNOWN_KEYS = {"name", "out", "data", "stages", "arguments"}
 
 
@@ -74,11 +78,14 @@ def read_config(path: str | Path) -> PipelineConfig:
     for stage, configs in stages.items():
         if not isinstance(configs, list) or not all(isinstance(item, str) for item in configs):
             raise ConfigError(f"pipeline config {path}: stages.{stage} must be a list of config files")
+        if (stage in CLASSICAL) != (not configs):
+            raise ConfigError(f"pipeline config {path}: stages.{stage} must be "
+                              + ("[] (it trains nothing)" if stage in CLASSICAL else "a non-empty list of config files"))
         for config in configs:
             if not Path(config).is_file():
                 raise ConfigError(f"pipeline config {path}: stages.{stage}: {config}: no such file")
     for stage in stages:
-        if stage in DEPENDENT and not {"apr", "rpr"} <= set(stages):
+        if stage in DEPENDENT + CLASSICAL and not {"apr", "rpr"} <= set(stages):
             raise ConfigError(f"pipeline config {path}: stage {stage} needs the stages apr and rpr")
     arguments = values.get("arguments") or {}
     for stage, items in arguments.items():
@@ -94,7 +101,7 @@ def read_config(path: str | Path) -> PipelineConfig:
 def ordered_stages(stages: dict) -> list[str]:
     """APR and RPR first, the stages built on them next, then the baselines, in config order."""
     first = [stage for stage in ("apr", "rpr") if stage in stages]
-    dependent = [stage for stage in stages if stage in DEPENDENT]
+    dependent = [stage for stage in stages if stage in DEPENDENT + CLASSICAL]
     return first + dependent + [stage for stage in stages if stage not in first and stage not in dependent]
 
 
@@ -132,6 +139,12 @@ def stage_arguments(config: PipelineConfig, stage: str) -> list[str]:
 def run_stage(config: PipelineConfig, stage: str) -> str:
     """Fit (or resume) and test one stage; returns what was done."""
     folder = config.out / stage
+    if stage in CLASSICAL:
+        from vipr.fusion import fuse_runs
+
+        fuse_runs(config.out / "apr", config.out / "rpr", folder, data=str(config.root))
+        atomic_write_json(folder / "done.json", {"stage": stage, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        return "fused"
     arguments = stage_arguments(config, stage)
     checkpoint = folder / "checkpoints" / "last.ckpt"
     resume = checkpoint.is_file()
@@ -154,7 +167,7 @@ def pipeline(config: str, redo: list[str] | None = None) -> Path:
         if stage not in settings.stages:
             raise ConfigError(f"--redo {stage}: not a stage of {config} (stages: {', '.join(settings.stages)})")
     if {"apr", "rpr"} & set(redo):
-        redo += [stage for stage in settings.stages if stage in DEPENDENT]
+        redo += [stage for stage in settings.stages if stage in DEPENDENT + CLASSICAL]
     started = time.monotonic()
 
     def say(message: str) -> None:
@@ -177,7 +190,7 @@ def pipeline(config: str, redo: list[str] | None = None) -> Path:
             continue
         say(f"[{index}/{len(stages)}] {stage}: fit and test in {folder}")
         done = run_stage(settings, stage)
-        say(f"[{index}/{len(stages)}] {stage}: {done} and tested")
+        say(f"[{index}/{len(stages)}] {stage}: {done}{'' if done == 'fused' else ' and tested'}")
     from vipr.report import build_report, markdown
 
     result = build_report([settings.out / stage for stage in stages], settings.out, data=str(settings.root),
