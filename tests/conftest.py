@@ -9,6 +9,10 @@ import pytest
 # tests/test_loggers.py turns it on to check the offline run. Set before any test starts a
 # `vipr` process, which inherits it.
 os.environ["WANDB_MODE"] = "disabled"
+# One intra-op thread for the tiny tensors of the tests (and the `vipr` processes they start):
+# on a busy 2-core runner two-thread torch ops stall (test_apr_learns_a_small_batch: 57 s with
+# two threads, 6.7 s with one, at load average 4). Set before torch is imported.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from vipr.synth import synth
 
