@@ -96,6 +96,8 @@ def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerato
     out.mkdir(parents=True, exist_ok=True)
     images, epochs, loader = (QUICK_IMAGES, QUICK_EPOCHS, QUICK_LOADER) if quick else (FULL_IMAGES, FULL_EPOCHS,
                                                                                       FULL_LOADER)
+    # Stages a previous run finished (the pipeline skips them): their training is not in wall_s.
+    reused = [stage for stage in STAGES if (out / stage / "done.json").is_file()]
     config = out / "pipeline.yaml"
     config.write_text(pipeline_yaml(preset, root, out, images, epochs, loader, accelerator))
     pipeline(str(config))
@@ -115,7 +117,7 @@ def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerato
     report["benchmark"] = {
         "mode": "quick" if quick else "full", "data": {"root": str(root), **sizes},
         "images": images, "epochs": epochs, "loader": loader, "holdout_fraction": HOLDOUT, "accelerator": accelerator,
-        "wall_s": round(time.monotonic() - started, 1), **timings,
+        "wall_s": round(time.monotonic() - started, 1), "reused_stages": reused, **timings,
         "load_average_start": round(load_start, 2), "load_average_end": round(load_average(), 2),
         "noise": json.loads((out / "fusion_ekf" / "metrics.json").read_text())["noise"],
     }
