@@ -8,12 +8,13 @@ with the preset's data root and this script's sizes and epochs as ``arguments:``
 classical fusion (:mod:`vipr.fusion`: EKF at ViPR's one-frame look-ahead, and the RTS smoother
 over the whole sequence) on the pipeline's apr and rpr runs, then ``vipr.report.build_report``
 over all of them. Prints the paper's Table 1 per preset and a summary with the improvement
-columns; writes ``benchmarks/results/accuracy.json``: one report.json-shaped object per preset, with a ``benchmark`` entry (machine, load, sizes,
-epochs, wall time).
+columns; writes ``benchmarks/results/accuracy.json``: one report.json-shaped object per preset,
+with a ``benchmark`` entry (mode, sizes, epochs, timings, load, the fusion's noise model).
 
-``--quick`` (a CPU, ≲15 minutes on idle cores): 64×48 images, 32² crops, tens of frames per sequence, a few epochs:
-figures from undertrained networks on a few hundred frames, to exercise every method end to
-end. The full mode (a GPU): the presets at their own size and length, more epochs.
+``--quick`` (a CPU: 11 minutes at load 2-4 on the 2-core machine): 64×48 images, 32² crops, tens
+of frames per sequence, 8 epochs for the image stages: figures from undertrained networks on a
+few hundred frames, to exercise every method end to end. The full mode (a GPU): the presets at
+their own size and length, more epochs.
 Finished stages are skipped on a rerun (the pipeline's done.json); ``--redo`` retrains.
 """
 
