@@ -4,13 +4,15 @@ trainer:
   default_root_dir: runs/quickstart/apr
   accelerator: cpu
   max_epochs: 10
+  # Validation (and the batch-norm re-estimate before it) every second epoch, to save CPU time.
+  check_val_every_n_epoch: 2
 model:
   class_path: vipr.models.apr.APRModule
   init_args:
     learning_rate: 3.0e-4
     # β₁ = 3, not the paper's 30: on this short CPU schedule (about 370 steps) β₁ = 30 let the
-    # orientation term dominate and the position stayed near the mean (3.6 m after 150 steps,
-    # against 2.4 m with β₁ = 3; see README, APR section).
+    # orientation term dominate and the position stayed near the mean (training error 3.6 m
+    # after 150 steps with β₁ = 30 at lr 1e-3, 2.4 m with β₁ = 3 at lr 3e-4).
     beta: 3.0
 data:
   class_path: vipr.data.datamodule.PoseDataModule

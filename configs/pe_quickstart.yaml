@@ -12,7 +12,8 @@ model:
   init_args:
     apr_checkpoint: runs/quickstart/apr/checkpoints/last.ckpt
     rpr_checkpoint: runs/quickstart/rpr/checkpoints/last.ckpt
-    alpha: 1.0
+    # α₃ = 0.1, chosen on the validation split among 1, 0.3 and 0.1 (README, PE section).
+    alpha: 0.1
     beta: 1.0
 data:
   class_path: vipr.data.datamodule.PoseDataModule

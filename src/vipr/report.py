@@ -37,6 +37,7 @@ TABLE_METHODS = ("posenet", "apr", "apr_lstm", "vipr")
 METHOD_TITLES = {
     "posenet": "PoseNet", "apr": "APR-only", "apr_lstm": "APR+LSTM", "vipr": "ViPR",
     "vipr_no_remedy": "ViPR (no remedy)", "e2e": "ViPR E2E", "fusion_ekf": "EKF fusion",
+    "fusion_ekf_causal": "EKF (causal)", "fusion_ekf_rts": "EKF + RTS smoother",
 }
 ABSOLUTE = "absolute"
 
