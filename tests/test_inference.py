@@ -15,7 +15,8 @@ from vipr.flow.settings import FlowSettings
 from vipr.geometry import quaternion_normalize
 from vipr.inference import LATENCY_FRAMES, InputSettings, StreamingViPR
 from vipr.inference.command import csv_text, is_streaming, output_format, stream_poses, tum_text
-from vipr.inference.frames import decode_bgr, folder_frames, folder_images, resized_rgb, video_frames
+from vipr.data.images import decode_bgr, resized_rgb
+from vipr.inference.frames import folder_frames, folder_images, video_frames
 from vipr.inference.settings import data_settings, input_settings
 from vipr.models.apr import APRModule
 from vipr.models.rpr import RPRModule

@@ -27,7 +27,6 @@ zone features as :func:`vipr.flow.zones.zone_features` does: the mean u and v of
 from __future__ import annotations
 
 import argparse
-import json
 import warnings
 from pathlib import Path
 

@@ -3,8 +3,8 @@
 Training decodes each image with :func:`vipr.data.images.load_rgb` (``cv2.imdecode`` to BGR,
 ``cv2.resize`` with the area filter to the configured shorter side, BGR → RGB). Online, a frame
 is decoded once and then resized twice (for the APR and for the flow, which may use other sizes),
-so :func:`decode_bgr` and :func:`resized_rgb` split ``load_rgb`` into those two steps with the
-very same OpenCV calls; tests/test_inference.py pins that they give ``load_rgb``'s bytes.
+so it uses :func:`~vipr.data.images.decode_bgr` and :func:`~vipr.data.images.resized_rgb`, the
+two steps ``load_rgb`` is made of; tests/test_inference.py pins that they give ``load_rgb``'s bytes.
 """
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
-from vipr.data.images import resize_shape
-from vipr.errors import ConfigError, DataError
+# The same decoding and resizing as training (vipr.data.images.load_rgb is these two steps).
+from vipr.data.images import decode_bgr
+from vipr.errors import ConfigError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
@@ -32,33 +32,6 @@ class Frame:
     timestamp: float
     name: str
     bgr: np.ndarray
-
-
-def decode_bgr(path: str | Path) -> np.ndarray:
-    """``(H, W, 3)`` uint8 BGR of an image file, decoded as :func:`vipr.data.images.load_rgb` does.
-
-    Raises:
-        DataError: the file is missing, empty or not a decodable image.
-    """
-    data = np.fromfile(str(path), dtype=np.uint8) if Path(path).is_file() else None
-    if data is None:
-        raise DataError(f"{path}: image file is missing")
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if image is None:
-        raise DataError(f"{path}: not a decodable image ({data.size} bytes)")
-    return image
-
-
-def resized_rgb(bgr: np.ndarray, short_side: int | None) -> torch.Tensor:
-    """``(3, H', W')`` uint8 RGB with the shorter side resized to ``short_side`` (area filter; None
-    keeps the size): the second half of :func:`vipr.data.images.load_rgb`."""
-    image = bgr
-    if short_side is not None:
-        height, width = resize_shape(*image.shape[:2], short_side)
-        if (height, width) != image.shape[:2]:
-            image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
-    image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-    return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
 
 
 def folder_images(folder: str | Path, pattern: str | None = None) -> list[Path]:

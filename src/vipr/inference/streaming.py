@@ -35,7 +35,7 @@ from vipr.errors import ConfigError
 from vipr.flow.backend import FlowBackend
 from vipr.flow.preprocessing import FlowPreprocessing
 from vipr.flow.zones import ZONES, zone_features
-from vipr.inference.frames import resized_rgb
+from vipr.data.images import resized_rgb
 from vipr.inference.settings import InputSettings, input_settings
 from vipr.inference.stages import EncoderStage, HeadsStage, PEStage, RPRStage
 from vipr.models.loading import load_stage

@@ -16,7 +16,7 @@ from vipr.data.augmentation import WindowAugmentation
 from vipr.flow.backend import FlowBackend
 from vipr.flow.preprocessing import FlowPreprocessing
 from vipr.flow.zones import ZONES, window_zone_features
-from vipr.inference.frames import resized_rgb
+from vipr.data.images import resized_rgb
 from vipr.inference.settings import InputSettings
 
 
