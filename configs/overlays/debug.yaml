@@ -3,6 +3,7 @@ trainer:
   accelerator: cpu
   precision: 32-true
   max_epochs: 1
+  check_val_every_n_epoch: 1
   limit_train_batches: 2
   limit_val_batches: 2
   limit_test_batches: 2
