@@ -15,7 +15,7 @@ from torch import nn
 from vipr.data.statistics import TrainingStatistics
 from vipr.errors import ConfigError
 from vipr.evaluation import PoseEvaluation
-from vipr.geometry import pose_loss, position_error
+from vipr.geometry import pose_loss
 from vipr.models.stage import AbsolutePoseStage
 from vipr.nets.apr import AbsolutePoseNet
 
@@ -113,13 +113,6 @@ class APRModule(AbsolutePoseStage):
         q = batch["quaternions"][:, self.window_frames]
         loss = pose_loss(p_hat, q_hat, p, q, alpha=self.hparams.alpha, beta=self.hparams.beta) * len(self.window_frames)
         return loss, p_hat, q_hat, p, q
-
-    def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
-        loss, p_hat, _, p, _ = self._step(batch)
-        size = len(batch["sequence"])
-        self.log("train/loss", loss, prog_bar=True, batch_size=size)
-        self.log("train/position_error_m", position_error(p_hat, p).mean(), batch_size=size)
-        return loss
 
     def recalibrate_batchnorm(self) -> None:
         """Re-estimate the encoder's batch-norm running statistics on training batches.

@@ -18,7 +18,7 @@ import torch
 
 from vipr.errors import ConfigError
 from vipr.evaluation import PoseEvaluation
-from vipr.geometry import pose_loss, position_error
+from vipr.geometry import pose_loss
 from vipr.models.pe import missing_checkpoint_message
 from vipr.models.stage import AbsolutePoseStage
 from vipr.nets.e2e import EndToEndPoseNet
@@ -129,13 +129,6 @@ class E2EModule(AbsolutePoseStage):
         p, q = batch["positions"][:, WINDOW_FRAMES], batch["quaternions"][:, WINDOW_FRAMES]
         loss = pose_loss(p_hat, q_hat, p, q, alpha=self.hparams.alpha, beta=self.hparams.beta) * len(WINDOW_FRAMES)
         return loss, p_hat, q_hat, p, q
-
-    def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
-        loss, p_hat, _, p, _ = self._step(batch)
-        size = len(batch["sequence"])
-        self.log("train/loss", loss, prog_bar=True, batch_size=size)
-        self.log("train/position_error_m", position_error(p_hat, p).mean(), batch_size=size)
-        return loss
 
     def _evaluate(self, batch: dict, prefix: str) -> None:
         loss, p_hat, q_hat, p, q = self._step(batch)

@@ -14,6 +14,7 @@ import torch
 from lightning.pytorch import LightningModule
 
 from vipr.errors import ConfigError
+from vipr.geometry import position_error
 
 
 class StageModule(LightningModule):
@@ -83,6 +84,17 @@ class AbsolutePoseStage(StageModule):
 
     def test_extra(self) -> dict:
         return {}
+
+    def _step(self, batch: dict) -> tuple[torch.Tensor, ...]:
+        """``(loss, p_hat, q_hat, p, q)`` of a batch."""
+        raise NotImplementedError
+
+    def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
+        loss, p_hat, _, p, _ = self._step(batch)
+        size = len(batch["sequence"])
+        self.log("train/loss", loss, prog_bar=True, batch_size=size)
+        self.log("train/position_error_m", position_error(p_hat, p).mean(), batch_size=size)
+        return loss
 
     def on_validation_epoch_end(self) -> None:
         if len(self.evaluation):
