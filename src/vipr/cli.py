@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from vipr.errors import ConfigError, ViprError
+from vipr.errors import ConfigError, TrainingInterrupted, ViprError
 
 # Applied before any --config: what every stage shares.
 DEFAULTS = Path(__file__).with_name("defaults.yaml")
@@ -135,10 +136,11 @@ def lightning_cli_class():
 
     class ViprCLI(LightningCLI):
         def add_arguments_to_parser(self, parser) -> None:
-            from vipr.callbacks import NonFiniteGuard
+            from vipr.callbacks import NonFiniteGuard, ResumeCheckpoint
 
-            # Always present, so every stage writes checkpoints/last.ckpt (see defaults.yaml).
-            parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
+            # Always present, so every stage writes checkpoints/last.ckpt at every epoch end, on
+            # a time interval and when stopped (vipr.callbacks.ResumeCheckpoint).
+            parser.add_lightning_class_args(ResumeCheckpoint, "checkpoint")
             # Always present too: a NaN/Inf loss or gradient stops (or skips) its step, named.
             parser.add_lightning_class_args(NonFiniteGuard, "nonfinite")
 
@@ -246,28 +248,35 @@ def run_lightning_cli(args: list[str] | None, run: bool = True):
     """
     from jsonargparse import set_parsing_settings
     from lightning.pytorch import LightningDataModule, LightningModule
+    from lightning.pytorch.utilities.exceptions import SIGTERMException
 
     # "omegaconf+" resolves ${...} once all --config files are merged, so an overlay can refer
     # to a key that another file sets; written as ${trainer.max_epochs}, without the subcommand.
     set_parsing_settings(omegaconf_absolute_to_relative_paths=True)
     cli_class, save_config_class = lightning_cli_class()
-    return cli_class(
-        LightningModule,
-        LightningDataModule,
-        save_config_callback=save_config_class,
-        parser_class=cli_class.parser_class_default,
-        subclass_mode_model=True,
-        subclass_mode_data=True,
-        args=args,
-        parser_kwargs={
-            "parser_mode": "omegaconf+",
-            "prog": "vipr",
-            **({command: {"default_config_files": [str(DEFAULTS)]} for command in LIGHTNING_COMMANDS}
-               if run else {"default_config_files": [str(DEFAULTS)]}),
-        },
-        run=run,
-        auto_configure_optimizers=False,
-    )
+    try:
+        return cli_class(
+            LightningModule,
+            LightningDataModule,
+            save_config_callback=save_config_class,
+            parser_class=cli_class.parser_class_default,
+            subclass_mode_model=True,
+            subclass_mode_data=True,
+            args=args,
+            parser_kwargs={
+                "parser_mode": "omegaconf+",
+                "prog": "vipr",
+                **({command: {"default_config_files": [str(DEFAULTS)]} for command in LIGHTNING_COMMANDS}
+                   if run else {"default_config_files": [str(DEFAULTS)]}),
+            },
+            run=run,
+            auto_configure_optimizers=False,
+        )
+    except SIGTERMException:
+        # Raised by Lightning's loops between batches, where a fit wrote last.ckpt first
+        # (vipr.callbacks.ResumeCheckpoint.on_exception).
+        raise TrainingInterrupted("stopped by SIGTERM; a fit wrote checkpoints/last.ckpt in its run folder first; "
+                                  "the same command with --ckpt_path last resumes there", signal.SIGTERM) from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -291,6 +300,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"vipr: error: unknown command {args[0]!r}; expected one of "
                   f"{', '.join([*LIGHTNING_COMMANDS, *EXTRA_COMMANDS])}", file=sys.stderr)
             return 2
+    except TrainingInterrupted as error:
+        print(f"vipr: {error}", file=sys.stderr)
+        return 128 + error.signal_number
     except ViprError as error:
         print(f"vipr: error: {error}", file=sys.stderr)
         return 2

@@ -11,3 +11,12 @@ class DataError(ViprError):
 
 class ConfigError(ViprError):
     """A configuration value, command-line argument or checkpoint reference is wrong."""
+
+
+class TrainingInterrupted(ViprError):
+    """A run stopped by a signal (after writing ``last.ckpt`` where training had begun); the CLI
+    exits 128 + ``signal_number``, as a shell reports a process ended by that signal."""
+
+    def __init__(self, message: str, signal_number: int):
+        super().__init__(message)
+        self.signal_number = int(signal_number)

@@ -31,7 +31,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from vipr.errors import ConfigError, ViprError
+from vipr.errors import ConfigError, TrainingInterrupted, ViprError
 from vipr.io import atomic_write_json
 
 # Stages that start from the APR and RPR checkpoints.
@@ -122,6 +122,10 @@ def run_cli(arguments: list[str]) -> None:
     finally:
         # A stage may lower the thread count for its small networks (StageModule.cpu_threads).
         torch.set_num_threads(threads)
+    if status > 128:
+        # Stopped by a signal after writing last.ckpt (vipr.callbacks.ResumeCheckpoint).
+        raise TrainingInterrupted(f"`vipr {' '.join(arguments)}` was stopped; the same vipr pipeline command "
+                                  "resumes it", status - 128)
     if status != 0:
         raise ViprError(f"`vipr {' '.join(arguments)}` failed (exit status {status})")
 

@@ -17,7 +17,8 @@ HERE = Path(__file__).parent
 
 
 class StepRecorder(Callback):
-    """Appends ``{"step": global step after the update, "loss": float}`` per training batch to ``path`` (JSON lines)."""
+    """Appends ``{"step": global step after the update, "loss": float, "epoch": int}`` per training batch to
+    ``path`` (JSON lines)."""
 
     def __init__(self, path: str):
         self.path = path
@@ -25,7 +26,8 @@ class StepRecorder(Callback):
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
         loss = outputs["loss"] if isinstance(outputs, dict) else outputs
         with open(self.path, "a") as handle:
-            handle.write(json.dumps({"step": trainer.global_step, "loss": float(loss)}) + "\n")
+            record = {"step": trainer.global_step, "loss": float(loss), "epoch": trainer.current_epoch}
+            handle.write(json.dumps(record) + "\n")
             handle.flush()
 
 
@@ -56,6 +58,35 @@ class SignalGate(Callback):
         Path(self.ready).touch()
         deadline = time.monotonic() + 60
         while not list(Path(trainer.default_root_dir).glob("hpc_ckpt_*.ckpt")) and time.monotonic() < deadline:
+            time.sleep(0.02)
+
+
+class PauseAt(Callback):
+    """At the end of batch ``batch`` of epoch ``epoch`` (of training, or with ``during: validation`` of that
+    epoch's validation): touch ``ready``, then wait (≤ 60 s) until ``go`` exists. Once only: a run that finds
+    ``ready`` already there (a rerun) does not pause.
+
+    The test signals the process (or kills it) when ``ready`` appears, then touches ``go``: the
+    signal lands at exactly this point, and the run goes on from it as it would have.
+    """
+
+    def __init__(self, epoch: int, batch: int, ready: str, go: str, during: str = "train"):
+        self.epoch, self.batch, self.ready, self.go, self.during = epoch, batch, ready, go, during
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if self.during == "train":
+            self._pause(trainer, batch_idx)
+
+    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
+        if self.during == "validation" and not trainer.sanity_checking:
+            self._pause(trainer, batch_idx)
+
+    def _pause(self, trainer, batch_idx: int) -> None:
+        if (trainer.current_epoch, batch_idx) != (self.epoch, self.batch) or Path(self.ready).exists():
+            return
+        Path(self.ready).touch()
+        deadline = time.monotonic() + 60
+        while not Path(self.go).exists() and time.monotonic() < deadline:
             time.sleep(0.02)
 
 
@@ -158,11 +189,10 @@ TinyStage = _tiny_stage()  # noqa: F811
 
 
 def tiny_config(path: Path, run: Path, **model: object) -> Path:
-    """A `vipr fit` config of TinyStage on tests/tiny_lightning.TinyData, checkpointing every step."""
+    """A `vipr fit` config of TinyStage on tests/tiny_lightning.TinyData (8 steps an epoch), with the shipped checkpoint defaults."""
     config = {
         "trainer": {"accelerator": "cpu", "max_epochs": 1000, "max_steps": 40, "logger": False,
                     "enable_progress_bar": False, "enable_model_summary": False, "default_root_dir": str(run)},
-        "checkpoint": {"every_n_train_steps": 1},
         "model": {"class_path": "reliability_helpers.TinyStage", "init_args": dict(model)},
         "data": {"class_path": "tiny_lightning.TinyData", "init_args": {"size": 32}},
     }

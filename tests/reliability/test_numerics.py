@@ -25,14 +25,14 @@ def fit_tiny(tmp_path, *extra, callbacks=(), **model):
     return main(["fit", "--config", str(config), "--trainer.max_steps", "8", *extra]), run
 
 
-@pytest.mark.parametrize("fault,named", [({"nan_at_step": 3}, "non-finite loss nan at step 3 (epoch 0, batch 3)"),
-                                         ({"inf_grad_at_step": 3}, "non-finite gradient of net.0.bias at step 3")])
+@pytest.mark.parametrize("fault,named", [({"nan_at_step": 11}, "non-finite loss nan at step 11 (epoch 1, batch 3)"),
+                                         ({"inf_grad_at_step": 11}, "non-finite gradient of net.0.bias at step 11")])
 def test_a_non_finite_step_stops_training_by_default_and_is_named(tmp_path, capsys, fault, named):
-    code, run = fit_tiny(tmp_path, **fault)
+    code, run = fit_tiny(tmp_path, "--trainer.max_steps", "16", **fault)
     error = capsys.readouterr().err
     assert code == 2 and f"vipr: error: {named}" in error and "--nonfinite.action skip" in error
     last = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)
-    assert last["global_step"] == 3  # the checkpoint of the last good step
+    assert last["global_step"] == 8  # the checkpoint of the last good epoch (8 steps an epoch)
     assert all(torch.isfinite(value).all() for value in last["state_dict"].values())
 
 
@@ -60,12 +60,12 @@ def test_skip_gives_up_after_max_skips(tmp_path, capsys):
 
 
 def test_no_checkpoint_is_saved_with_non_finite_weights(tmp_path, capsys):
-    code, run = fit_tiny(tmp_path, callbacks=[("PoisonWeights", {"step": 2})])
+    code, run = fit_tiny(tmp_path, "--trainer.max_steps", "16", callbacks=[("PoisonWeights", {"step": 16})])
     assert code == 2
     assert f"refusing to save checkpoint {run / 'checkpoints' / 'last.ckpt'}: non-finite weights in net.0.weight" \
         in capsys.readouterr().err
     last = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)
-    assert last["global_step"] == 1 and all(torch.isfinite(v).all() for v in last["state_dict"].values())
+    assert last["global_step"] == 8 and all(torch.isfinite(v).all() for v in last["state_dict"].values())
 
 
 def test_the_rpr_stage_loss_and_metric_do_not_depend_on_the_quaternion_sign():

@@ -37,7 +37,8 @@ from vipr.data.augmentation import WindowAugmentation
 from vipr.data.images import load_rgb
 from vipr.data.readers import Format
 from vipr.data.records import WINDOW_SIZE, Sequence, Window, make_windows
-from vipr.data.resumable import ResumableDataLoader, ResumableSampler, trainer_progress
+from vipr.data.resumable import (ResumableDataLoader, ResumableSampler, leave_stop_signals_to_the_trainer,
+                                 trainer_progress)
 from vipr.data.validation import read_validated
 from vipr.data.statistics import TrainingStatistics, load_or_compute_statistics
 from vipr.errors import ConfigError, DataError
@@ -313,6 +314,7 @@ class PoseDataModule(LightningDataModule):
             # from the global random state that augmentation and dropout use.
             generator=torch.Generator().manual_seed(torch.initial_seed() % 2**63),
             num_workers=self.num_workers,
+            worker_init_fn=leave_stop_signals_to_the_trainer,
             persistent_workers=self.num_workers > 0,
             pin_memory=torch.cuda.is_available(),
             # Every window every epoch: a dropped last batch would leave its pairs out of the

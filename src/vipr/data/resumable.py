@@ -11,6 +11,7 @@ restores), so that steps K+1…N of a resumed run train on the same batches as i
 
 from __future__ import annotations
 
+import signal
 from collections.abc import Callable, Iterator
 
 import torch
@@ -64,13 +65,49 @@ class ResumableDataLoader(DataLoader):
 
     Its position lives in the trainer's own loop progress (see :class:`ResumableSampler`), so
     the state is empty; having the methods tells Lightning not to warn about mid-epoch resumes.
+
+    Its iterator starts at the first batch asked for, not when it is made: Lightning makes the
+    training iterator (``FitLoop.setup_data``) before its loops have applied a restored
+    checkpoint's progress, and worker processes would draw the sampler's indices at once, with
+    the epoch and position as they stood in the checkpoint, not as Lightning then resumes.
     """
+
+    def __iter__(self):
+        return _StartAtFirstBatch(super().__iter__)
 
     def state_dict(self) -> dict:
         return {}
 
     def load_state_dict(self, state_dict: dict) -> None:
         pass
+
+
+class _StartAtFirstBatch:
+    """An iterator that calls ``start()`` for the real one at the first ``next()``."""
+
+    def __init__(self, start: Callable[[], Iterator]):
+        self._start = start
+        self._iterator: Iterator | None = None
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        if self._iterator is None:
+            self._iterator = self._start()
+        return next(self._iterator)
+
+
+def leave_stop_signals_to_the_trainer(worker_id: int) -> None:
+    """DataLoader ``worker_init_fn``: workers ignore SIGINT and SIGTERM.
+
+    Ctrl-C reaches every process of the terminal's group, and SLURM signals every process of a
+    job step; a worker that dies of it makes PyTorch raise in the main process at any point, also
+    mid-step. The main process handles both (``vipr.callbacks.ResumeCheckpoint``: finish the step,
+    write ``last.ckpt``, stop) and shuts its workers down; they also exit when it dies.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def trainer_progress(trainer) -> tuple[int, int] | None:

@@ -1,0 +1,137 @@
+"""A resumable ``last.ckpt`` at the end of every epoch, on a time interval, and when a run is stopped.
+
+Lightning's ``ModelCheckpoint(save_last=True, save_top_k=0)`` writes ``last.ckpt`` only in a step
+in which it also wrote a top-k checkpoint, so with no top-k it writes nothing until fit ends: a
+run killed on epoch 39 of 40 restarts from zero. :class:`ResumeCheckpoint` (the CLI's
+``checkpoint`` section, on for every stage) writes ``last.ckpt``
+
+* at the end of every training epoch (after that epoch's validation, if any);
+* within an epoch, once ``interval_minutes`` have passed since the last write (for epochs
+  longer than that); the decision is rank 0's, so that DDP ranks save together;
+* when the run is stopped: SIGTERM (a preemption, ``timeout``, a container stop, SLURM's
+  time limit without ``--signal``) and Ctrl-C (SIGINT) are noted, the step in progress
+  finishes, ``last.ckpt`` is written and the run ends with :class:`TrainingInterrupted`
+  (the CLI exits 128 + the signal number). A second Ctrl-C stops at once.
+
+Resuming needs only ``last.ckpt`` (and the previous copy that
+:class:`~vipr.checkpointing.AtomicCheckpointIO` keeps while writing the next); a mid-epoch one
+resumes exactly (``vipr.data.resumable``). Everything ModelCheckpoint offers (``monitor``,
+``save_top_k``, ``filename``, …) still works for keeping the best checkpoints besides.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from typing import Any
+
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.utilities.exceptions import SIGTERMException
+from lightning.pytorch.utilities.rank_zero import rank_zero_info
+
+from vipr.errors import TrainingInterrupted
+
+
+class ResumeCheckpoint(ModelCheckpoint):
+    """``last.ckpt`` every epoch, every ``interval_minutes`` within one, and on SIGTERM or Ctrl-C.
+
+    Args:
+        interval_minutes: the longest training time between two writes within an epoch; ``null``
+            writes only at epoch ends and on a stop.
+        save_top_k: best checkpoints to keep besides ``last.ckpt`` (with ``monitor``); 0 keeps none.
+        **kwargs: ModelCheckpoint's other arguments (``save_last`` is always true here).
+    """
+
+    def __init__(self, interval_minutes: float | None = 15.0, save_top_k: int = 0, **kwargs: Any):
+        if kwargs.pop("save_last", None) is False:
+            raise ValueError("checkpoint.save_last cannot be false: resuming needs last.ckpt "
+                             "(trainer.enable_checkpointing: false turns checkpoints off)")
+        super().__init__(save_last=True, save_top_k=save_top_k, **kwargs)
+        if interval_minutes is not None and interval_minutes <= 0:
+            raise ValueError(f"checkpoint.interval_minutes must be positive or null, got {interval_minutes}")
+        self.interval_minutes = interval_minutes
+        self._last_write = time.monotonic()
+        self._stop_signal: int | None = None  # a SIGINT noted by our handler, or SIGTERM seen via Lightning
+        self._previous_sigint_handler: Any = None
+
+    # --- when to write ---------------------------------------------------------------------------
+
+    def on_train_start(self, trainer, pl_module) -> None:
+        self._last_write = time.monotonic()
+        self._stop_signal = None
+        self._install_sigint_handler()
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)
+        stop = self._stop_requested(trainer)
+        due = (self.interval_minutes is not None
+               and time.monotonic() - self._last_write >= 60.0 * self.interval_minutes)
+        if trainer.world_size > 1:
+            # One decision for all ranks: a save is collective (Lightning's barrier).
+            stop = trainer.strategy.reduce_boolean_decision(stop, all=False)
+            due = trainer.strategy.broadcast(due)
+        if stop or due:
+            self._write_last(trainer)
+        if stop:
+            self._raise_stop(trainer)
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        super().on_train_epoch_end(trainer, pl_module)
+        self._write_last(trainer)
+
+    def on_exception(self, trainer, pl_module, exception: BaseException) -> None:
+        # A stop that arrived outside a training step (during validation: Lightning's
+        # SIGTERMException, raised between batches): the weights are those of the last finished
+        # step, and the loop's progress says where to go on.
+        if isinstance(exception, SIGTERMException):
+            self._write_last(trainer)
+        self._restore_sigint_handler()
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        super().on_train_end(trainer, pl_module)
+        self._restore_sigint_handler()
+
+    def teardown(self, trainer, pl_module, stage: str) -> None:
+        self._restore_sigint_handler()
+
+    def _write_last(self, trainer) -> None:
+        if self._should_skip_saving_checkpoint(trainer):
+            return
+        self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
+        self._last_write = time.monotonic()
+
+    # --- stopping on a signal --------------------------------------------------------------------
+
+    def _stop_requested(self, trainer) -> bool:
+        if trainer.received_sigterm and self._stop_signal is None:
+            self._stop_signal = signal.SIGTERM
+        return self._stop_signal is not None
+
+    def _raise_stop(self, trainer) -> None:
+        name = signal.Signals(self._stop_signal).name
+        where = f"epoch {trainer.current_epoch}, step {trainer.global_step}"
+        saved = f"saved {self.last_model_path}" if self.last_model_path else "no checkpoint written"
+        raise TrainingInterrupted(f"stopped by {name} at {where}; {saved}; the same command with "
+                                  "--ckpt_path last resumes there", self._stop_signal)
+
+    def _install_sigint_handler(self) -> None:
+        if threading.current_thread() is not threading.main_thread() or self._previous_sigint_handler is not None:
+            return
+        self._previous_sigint_handler = signal.getsignal(signal.SIGINT)
+
+        def note_sigint(signum, frame) -> None:
+            if self._stop_signal is not None:  # the second Ctrl-C: stop now, without a checkpoint
+                self._restore_sigint_handler()
+                raise KeyboardInterrupt
+            self._stop_signal = signal.SIGINT
+            rank_zero_info("vipr: Ctrl-C: writing last.ckpt after this step, then stopping "
+                           "(Ctrl-C again stops at once, without it)")
+
+        signal.signal(signal.SIGINT, note_sigint)
+
+    def _restore_sigint_handler(self) -> None:
+        if self._previous_sigint_handler is None or threading.current_thread() is not threading.main_thread():
+            return
+        signal.signal(signal.SIGINT, self._previous_sigint_handler)
+        self._previous_sigint_handler = None
