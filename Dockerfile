@@ -17,7 +17,7 @@ RUN python -c "import torch, torchvision; print(f'torch=={torch.__version__}\nto
     && rm /tmp/constraints.txt \
     && vipr --help > /dev/null
 
-# wandb logs offline unless told otherwise (vipr.loggers); runs go wherever the job's folder is.
+# wandb logs offline unless told otherwise (vipr.orchestration.loggers); runs go wherever the job's folder is.
 WORKDIR /work
 ENTRYPOINT ["vipr"]
 CMD ["--help"]

@@ -2,11 +2,11 @@
 
     python benchmarks/accuracy.py [--quick] [--presets industry2 industry3 sevenscenes] [--threads N]
 
-Per preset: the data (``vipr synth``), then ``vipr.pipeline.pipeline`` on a pipeline YAML written
+Per preset: the data (``vipr synth``), then ``vipr.orchestration.pipeline.pipeline`` on a pipeline YAML written
 here (stages apr, rpr, pe, posenet, apr_lstm, e2e, each from its ``configs/*_quickstart.yaml``
 with the preset's data root and this script's sizes and epochs as ``arguments:``), then the
-classical fusion (:mod:`vipr.fusion`: EKF at ViPR's one-frame look-ahead, and the RTS smoother
-over the whole sequence) on the pipeline's apr and rpr runs, then ``vipr.report.build_report``
+classical fusion (:mod:`vipr.baselines.fusion`: EKF at ViPR's one-frame look-ahead, and the RTS smoother
+over the whole sequence) on the pipeline's apr and rpr runs, then ``vipr.runs.report.build_report``
 over all of them. Prints the paper's Table 1 per preset and a summary with the improvement
 columns; writes ``benchmarks/results/accuracy.json``: one report.json-shaped object per preset,
 with a ``benchmark`` entry (mode, sizes, epochs, timings, load, the fusion's noise model).
@@ -80,9 +80,9 @@ def pipeline_yaml(preset: str, root: Path, out: Path, images: dict, epochs: dict
 
 
 def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerator: str, redo: bool) -> dict:
-    from vipr.fusion import fuse_runs, method_name
-    from vipr.pipeline import pipeline
-    from vipr.report import build_report, markdown
+    from vipr.baselines.fusion import fuse_runs, method_name
+    from vipr.orchestration.pipeline import pipeline
+    from vipr.runs.report import build_report, markdown
     from vipr.synth import synth
 
     started = time.monotonic()
@@ -137,7 +137,7 @@ def gain(reference: float | None, value: float | None) -> str:
 
 
 def summary(reports: dict[str, dict]) -> str:
-    from vipr.report import METHOD_TITLES, ordered
+    from vipr.runs.report import METHOD_TITLES, ordered
 
     methods = []
     for report in reports.values():
@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     text = summary(reports)
     print("\n" + text, end="")
     print(f"total {time.monotonic() - started:.0f} s, load average {load_average():.2f}; written {result_path}")
-    from vipr.io import atomic_write_json
+    from vipr.core.files import atomic_write_json
 
     previous = json.loads(result_path.read_text()) if result_path.is_file() else {}
     atomic_write_json(result_path, {**previous, **reports})

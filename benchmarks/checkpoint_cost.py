@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 from lightning.pytorch import Callback
 
-from vipr.cli import run_lightning_cli
+from vipr.orchestration.cli import run_lightning_cli
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 RESULTS = Path(__file__).parent / "results"
@@ -79,8 +79,8 @@ def summary(name: str, timings: Timings) -> dict:
 
 def paper_apr_write() -> dict:
     """One write of the paper-size APR checkpoint (weights, Adam moments) through AtomicCheckpointIO."""
-    from vipr.checkpointing import AtomicCheckpointIO
-    from vipr.models.apr import APRModule
+    from vipr.orchestration.checkpoint_io import AtomicCheckpointIO
+    from vipr.stages.apr import APRModule
 
     model = APRModule()
     optimizer = torch.optim.Adam(model.parameters())

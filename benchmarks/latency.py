@@ -38,8 +38,8 @@ from vipr.flow.settings import FlowSettings
 from vipr.inference import InputSettings, StreamingViPR
 from vipr.inference.frames import decode_bgr
 from vipr.inference.window import WindowViPR
-from vipr.models.apr import APRModule
-from vipr.models.rpr import RPRModule
+from vipr.stages.apr import APRModule
+from vipr.stages.rpr import RPRModule
 
 SIZES = {
     "quickstart": InputSettings(short_side=72, crop=64, flow=FlowSettings(backend="dis", options={"preset": "medium"})),
@@ -49,7 +49,7 @@ SIZES = {
 
 
 def untrained(settings: InputSettings, device: str, overlap: bool) -> StreamingViPR:
-    from vipr.models.pe import PEModule
+    from vipr.stages.pe import PEModule
 
     torch.manual_seed(0)
     # The PE's checkpoint paths are only read when it trains; timing needs none.

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import torch
 
-from vipr.models.apr import APRModule
-from vipr.models.rpr import RPRModule
+from vipr.stages.apr import APRModule
+from vipr.stages.rpr import RPRModule
 
 
 def synchronize(device: str) -> None:
@@ -79,7 +79,7 @@ def pe_batch(batch_size: int, device: str) -> dict:
 
 
 def pe_step(model, optimizer, batch: dict):
-    from vipr.geometry import pose_loss
+    from vipr.core.geometry import pose_loss
 
     def step():
         p_hat, q_hat = model.estimate(batch["p"], batch["q"], batch["dp"], batch["dq"])
@@ -217,7 +217,7 @@ def main() -> None:
     results["rpr_train_samples_per_s"] = batch_size / seconds
     print(f"RPR train from zone features, batch {batch_size}: {batch_size / seconds:.0f} samples/s")
 
-    from vipr.models.pe import PEModule
+    from vipr.stages.pe import PEModule
 
     # The checkpoint paths are only read in setup, when the PE computes its inputs; here they are in memory.
     model = PEModule(apr_checkpoint="in-memory", rpr_checkpoint="in-memory").to(args.device).train()

@@ -14,7 +14,7 @@ run killed on epoch 39 of 40 restarts from zero. :class:`ResumeCheckpoint` (the 
   (the CLI exits 128 + the signal number). A second Ctrl-C stops at once.
 
 Resuming needs only ``last.ckpt`` (and the previous copy that
-:class:`~vipr.checkpointing.AtomicCheckpointIO` keeps while writing the next); a mid-epoch one
+:class:`~vipr.orchestration.checkpoint_io.AtomicCheckpointIO` keeps while writing the next); a mid-epoch one
 resumes exactly (``vipr.data.resumable``). Everything ModelCheckpoint offers (``monitor``,
 ``save_top_k``, ``filename``, …) still works for keeping the best checkpoints besides.
 """
@@ -30,7 +30,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 from lightning.pytorch.utilities.rank_zero import rank_zero_info
 
-from vipr.errors import TrainingInterrupted
+from vipr.core.errors import TrainingInterrupted
 
 
 class ResumeCheckpoint(ModelCheckpoint):

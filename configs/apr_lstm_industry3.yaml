@@ -6,7 +6,7 @@ trainer:
   max_epochs: 300
   precision: 16-mixed
 model:
-  class_path: vipr.models.apr.APRModule
+  class_path: vipr.stages.apr.APRModule
   init_args:
     temporal: lstm
     alpha: 1.0

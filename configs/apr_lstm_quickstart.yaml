@@ -6,7 +6,7 @@ trainer:
   # Validation (and the batch-norm re-estimate before it) every second epoch, to save CPU time.
   check_val_every_n_epoch: 2
 model:
-  class_path: vipr.models.apr.APRModule
+  class_path: vipr.stages.apr.APRModule
   init_args:
     temporal: lstm
     learning_rate: 3.0e-4

@@ -5,7 +5,7 @@ trainer:
   max_epochs: 50
   precision: 16-mixed
 model:
-  class_path: vipr.models.e2e.E2EModule
+  class_path: vipr.stages.e2e.E2EModule
   init_args:
     apr_checkpoint: runs/industry3/apr/checkpoints/last.ckpt
     rpr_checkpoint: runs/industry3/rpr/checkpoints/last.ckpt

@@ -7,7 +7,7 @@ trainer:
   accelerator: cpu
   max_epochs: 2
 model:
-  class_path: vipr.models.e2e.E2EModule
+  class_path: vipr.stages.e2e.E2EModule
   init_args:
     apr_checkpoint: runs/quickstart/apr/checkpoints/last.ckpt
     rpr_checkpoint: runs/quickstart/rpr/checkpoints/last.ckpt

@@ -6,7 +6,7 @@ trainer:
   default_root_dir: runs/industry3/pe
   max_epochs: 300
 model:
-  class_path: vipr.models.pe.PEModule
+  class_path: vipr.stages.pe.PEModule
   init_args:
     apr_checkpoint: runs/industry3/apr/checkpoints/last.ckpt
     rpr_checkpoint: runs/industry3/rpr/checkpoints/last.ckpt

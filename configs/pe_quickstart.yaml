@@ -8,7 +8,7 @@ trainer:
   max_epochs: 60
   log_every_n_steps: 5
 model:
-  class_path: vipr.models.pe.PEModule
+  class_path: vipr.stages.pe.PEModule
   init_args:
     apr_checkpoint: runs/quickstart/apr/checkpoints/last.ckpt
     rpr_checkpoint: runs/quickstart/rpr/checkpoints/last.ckpt

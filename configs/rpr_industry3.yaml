@@ -5,7 +5,7 @@ trainer:
   default_root_dir: runs/industry3/rpr
   max_epochs: 300
 model:
-  class_path: vipr.models.rpr.RPRModule
+  class_path: vipr.stages.rpr.RPRModule
   init_args:
     alpha: 1.0
     beta: 10.0

@@ -5,7 +5,7 @@ trainer:
   accelerator: cpu
   max_epochs: 15
 model:
-  class_path: vipr.models.rpr.RPRModule
+  class_path: vipr.stages.rpr.RPRModule
   init_args:
     beta: 10.0
 data:

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 import torch
 
-from vipr.geometry import matrix_to_quaternion, quaternion_conjugate
+from vipr.core.geometry import matrix_to_quaternion, quaternion_conjugate
 
 __all__ = [
     "rotation",

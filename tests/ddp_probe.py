@@ -9,7 +9,7 @@ it writes to ``$PROBE_DIR/puts-<pid>.txt``, and the description of every PE inpu
 import os
 import sys
 
-from vipr.cli import main
+from vipr.orchestration.cli import main
 from vipr.flow.cache import FlowCache
 
 _put = FlowCache.put
@@ -24,7 +24,7 @@ def recording_put(self, key, *args, **kwargs):
 FlowCache.put = recording_put
 
 try:
-    import vipr.models.pe as pe
+    import vipr.stages.pe as pe
 except ImportError:  # a checkout without the PE stage
     pe = None
 if pe is not None:

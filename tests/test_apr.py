@@ -7,11 +7,11 @@ import torch
 from datasets import known_poses, write_seven_scenes
 from torchvision.models import googlenet
 
-from vipr.cli import main
+from vipr.orchestration.cli import main
 from vipr.data.augmentation import WindowAugmentation
 from vipr.data.datamodule import PoseDataModule, split_holdout
-from vipr.errors import ConfigError
-from vipr.models.apr import APRModule
+from vipr.core.errors import ConfigError
+from vipr.stages.apr import APRModule
 from vipr.nets.apr import AbsolutePoseNet
 
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""Pinhole helpers: conventions, round trips, analytic flows, warping (vipr.camera)."""
+"""Pinhole helpers: conventions, round trips, analytic flows, warping (vipr.core.camera)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from vipr.camera import (
+from vipr.core.camera import (
     backproject,
     flow_from_depth,
     pixel_grid,

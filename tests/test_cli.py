@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from vipr import cli
+from vipr.orchestration import cli
 
 TESTS = Path(__file__).parent
 

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from vipr.cli import run_lightning_cli
+from vipr.orchestration.cli import run_lightning_cli
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 # sweep_*.yaml are sweep files (vipr sweep), checked in tests/test_sweep.py.
@@ -39,7 +39,7 @@ def test_overlay_composes_with_a_stage(overlay, tmp_path):
 
 @pytest.mark.parametrize("config", PIPELINE_CONFIGS, ids=lambda path: path.stem)
 def test_pipeline_config_reads(config, monkeypatch):
-    from vipr.pipeline import read_config
+    from vipr.orchestration.pipeline import read_config
 
     monkeypatch.chdir(CONFIGS.parent)
     settings = read_config(config)

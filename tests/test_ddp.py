@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from vipr.cli import main
+from vipr.orchestration.cli import main
 from vipr.data.datamodule import PoseDataModule
 from vipr.flow.settings import FlowSettings
 

@@ -7,7 +7,7 @@ import json
 import torch
 
 from test_inference import CROP, datamodule, one_torch_thread, stages, write_stage_checkpoints  # noqa: F401 (fixtures)
-from vipr.cli import main
+from vipr.orchestration.cli import main
 from vipr.inference import StreamingViPR
 from vipr.inference.export import MANIFEST, NAMES, example_inputs, load_programs, stage_modules
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 from vipr.flow import (
     BACKEND_NAMES,
     DisBackend,
@@ -149,9 +149,9 @@ def test_dis_backend_pickles_for_dataloader_workers():
 
 
 def test_dis_on_generated_warehouse_pair_against_depth_flow(tmp_path):
-    """EPE against flow from depth on a rendered pair (vipr.synth and vipr.camera)."""
+    """EPE against flow from depth on a rendered pair (vipr.synth and vipr.core.camera)."""
     synth = pytest.importorskip("vipr.synth").synth
-    camera = pytest.importorskip("vipr.camera")
+    camera = pytest.importorskip("vipr.core.camera")
     from vipr.data.images import load_rgb
     from vipr.data.records import Intrinsics
     from vipr.data.sevenscenes import read_depth, read_pose_file

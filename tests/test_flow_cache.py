@@ -18,7 +18,7 @@ import torch
 import vipr.flow.index as index_module
 from vipr.flow import DisBackend, FlowCache, FlowPreprocessing, RaftBackend, flow_from_files, zone_features
 from vipr.flow.index import ImageDigestIndex
-from vipr.io import atomic_save_npy
+from vipr.core.files import atomic_save_npy
 
 RAW = FlowPreprocessing(short_side=None, crop=None)  # 64 × 64 files go to the backend as they are
 
@@ -382,7 +382,7 @@ def test_preprocessing_resize_and_crop(tmp_path):
     cv2.imwrite(str(path), np.zeros((120, 160, 3), np.uint8))
     assert FlowPreprocessing(short_side=96, crop=64).load(path).shape == (3, 64, 64)
     assert FlowPreprocessing(short_side=96, crop=None).load(path).shape == (3, 96, 128)
-    from vipr.errors import ConfigError, DataError
+    from vipr.core.errors import ConfigError, DataError
 
     with pytest.raises(DataError, match="smaller than the flow crop"):
         FlowPreprocessing(short_side=None, crop=128).load(path)

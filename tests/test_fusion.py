@@ -1,4 +1,4 @@
-"""The classical fusion baseline (vipr.fusion): EKF + RTS smoother over APR and RPR poses."""
+"""The classical fusion baseline (vipr.baselines.fusion): EKF + RTS smoother over APR and RPR poses."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from vipr import cli
-from vipr.fusion import (NoiseModel, fuse_predictions, fuse_runs, fuse_sequence, matrices_to_quaternions,
+from vipr.orchestration import cli
+from vipr.baselines.fusion import (NoiseModel, fuse_predictions, fuse_runs, fuse_sequence, matrices_to_quaternions,
                          noise_from_residuals, quaternions_to_matrices, read_noise, so3_exp, so3_log)
-from vipr.geometry import orientation_error_deg, quaternion_to_matrix, relative_pose
-from vipr.report import build_report, find_runs
+from vipr.core.geometry import orientation_error_deg, quaternion_to_matrix, relative_pose
+from vipr.runs.report import build_report, find_runs
 
 from datasets import pose_matrix, rotation, write_seven_scenes
 

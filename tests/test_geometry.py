@@ -1,11 +1,11 @@
-"""Convention pins for vipr.geometry (DESIGN.md §2)."""
+"""Convention pins for vipr.core.geometry (DESIGN.md §2)."""
 
 import math
 
 import pytest
 import torch
 
-from vipr import geometry as g
+from vipr.core import geometry as g
 
 
 def random_quaternions(n: int, generator: torch.Generator) -> torch.Tensor:

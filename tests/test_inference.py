@@ -10,16 +10,16 @@ from torch import nn
 
 from vipr.data.datamodule import PoseDataModule
 from vipr.data.images import load_rgb
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 from vipr.flow.settings import FlowSettings
-from vipr.geometry import quaternion_normalize
+from vipr.core.geometry import quaternion_normalize
 from vipr.inference import LATENCY_FRAMES, InputSettings, StreamingViPR
 from vipr.inference.command import csv_text, is_streaming, output_format, stream_poses, tum_text
 from vipr.data.images import decode_bgr, resized_rgb
 from vipr.inference.frames import folder_frames, folder_images, video_frames
 from vipr.inference.settings import data_settings, input_settings
-from vipr.models.apr import APRModule
-from vipr.models.rpr import RPRModule
+from vipr.stages.apr import APRModule
+from vipr.stages.rpr import RPRModule
 from vipr.nets.pe import PoseEstimationNet, pose_estimation_inputs
 
 # Small but not trivial: APR frames resized (64×48 → 53×40) and cropped, flow frames cropped.
@@ -193,7 +193,7 @@ def test_predict_arguments_go_to_streaming_only_when_asked():
 
 
 def test_predict_command_refuses_missing_inputs(tmp_path, capsys):
-    from vipr.cli import main
+    from vipr.orchestration.cli import main
 
     assert main(["predict", "--pe-checkpoint", str(tmp_path / "none.ckpt"), "--images", str(tmp_path / "nowhere"),
                  "--out", str(tmp_path / "p.tum")]) == 2
@@ -217,7 +217,7 @@ def stage_checkpoint(module, stage: str, settings: dict | None = None) -> dict:
 
 def write_stage_checkpoints(folder, datamodule, stages) -> dict:
     """APR, RPR and a PEModule (its correction head randomised, so it is not the APR's pose) naming them."""
-    from vipr.models.pe import PEModule
+    from vipr.stages.pe import PEModule
 
     apr, rpr, _ = stages
     folder.mkdir(parents=True, exist_ok=True)
@@ -235,7 +235,7 @@ def write_stage_checkpoints(folder, datamodule, stages) -> dict:
 
 
 def test_predict_command_writes_the_streaming_poses(datamodule, stages, synthetic_root, tmp_path):
-    from vipr.cli import main
+    from vipr.orchestration.cli import main
 
     paths = write_stage_checkpoints(tmp_path / "checkpoints", datamodule, stages)
     folder = next(synthetic_root.glob("*/seq-01"))

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 from lightning.pytorch.loggers import CSVLogger, WandbLogger
 
-from vipr.cli import run_lightning_cli
-from vipr.loggers import default_loggers
+from vipr.orchestration.cli import run_lightning_cli
+from vipr.orchestration.loggers import default_loggers
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 

@@ -7,15 +7,15 @@ from pathlib import Path
 import pytest
 import torch
 
-from vipr.cli import main
-from vipr.geometry import quaternion_normalize
-from vipr.models import pe_inputs
-from vipr.models.pe import PEModule
-from vipr.models.pe_noise import InputNoise, calibrate
+from vipr.orchestration.cli import main
+from vipr.core.geometry import quaternion_normalize
+from vipr.data import stage_inputs as pe_inputs
+from vipr.stages.pe import PEModule
+from vipr.data.input_noise import InputNoise, calibrate
 from vipr.nets.apr import AbsolutePoseNet
 from vipr.nets.e2e import EndToEndPoseNet
 from vipr.nets.rpr import RelativePoseNet
-from vipr.pipeline import pipeline, read_config
+from vipr.orchestration.pipeline import pipeline, read_config
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 DEBUG = CONFIGS / "overlays" / "debug.yaml"
@@ -67,7 +67,7 @@ def test_tum_files_are_xyzw_and_match_the_ground_truth(pipeline_run, synthetic_r
     frame = int(float(gt[0]))
     matrix = [[float(v) for v in line.split()]
               for line in (synthetic_root / "warehouse" / "seq-03" / f"frame-{frame:06d}.pose.txt").read_text().splitlines()]
-    from vipr.geometry import matrix_to_quaternion
+    from vipr.core.geometry import matrix_to_quaternion
 
     q = matrix_to_quaternion(torch.tensor(matrix, dtype=torch.float64)[:3, :3])
     assert [float(v) for v in gt[1:4]] == pytest.approx([row[3] for row in matrix[:3]], abs=1e-5)

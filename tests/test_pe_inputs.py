@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from vipr.geometry import quaternion_hemisphere, quaternion_normalize, relative_pose
+from vipr.core.geometry import quaternion_hemisphere, quaternion_normalize, relative_pose
 from vipr.nets.pe import PoseEstimationNet, pose_estimation_inputs
 
 

@@ -27,8 +27,8 @@ from vipr.data import FORMATS, Intrinsics, make_windows, read_depth, read_sequen
 from vipr.data.cambridge import read_cambridge
 from vipr.data.industry_csv import read_industry_csv
 from vipr.data.sevenscenes import read_seven_scenes
-from vipr.errors import DataError
-from vipr.geometry import quaternion_to_matrix
+from vipr.core.errors import DataError
+from vipr.core.geometry import quaternion_to_matrix
 
 HALF = math.sqrt(0.5)
 

@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import torch
 
-from vipr.cli import main
+from vipr.orchestration.cli import main
 from vipr.data.datamodule import PoseDataModule
 from vipr.flow.settings import FlowSettings
-from vipr.models.rpr import RPRModule, window_relative_poses
+from vipr.stages.rpr import RPRModule, window_relative_poses
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from vipr.cli import main
-from vipr.sweep import DONE, Sweep, run_local
+from vipr.orchestration.cli import main
+from vipr.orchestration.sweep import DONE, Sweep, run_local
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 

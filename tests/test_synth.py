@@ -12,10 +12,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from vipr.camera import backproject, transform_points, warp
+from vipr.core.camera import backproject, transform_points, warp
 from vipr.data.records import Intrinsics
-from vipr.errors import ViprError
-from vipr.geometry import is_rotation_matrix
+from vipr.core.errors import ViprError
+from vipr.core.geometry import is_rotation_matrix
 from vipr.synth import (
     GENERATOR_VERSION,
     PRESETS,

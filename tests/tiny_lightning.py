@@ -4,7 +4,7 @@ import torch
 from lightning.pytorch import LightningDataModule, LightningModule
 from torch.utils.data import DataLoader, TensorDataset
 
-from vipr.errors import DataError
+from vipr.core.errors import DataError
 
 
 class TinyRegressor(LightningModule):

@@ -1,5 +1,5 @@
 import sys
 
-from vipr.cli import main
+from vipr.orchestration.cli import main
 
 sys.exit(main())

@@ -147,11 +147,11 @@ def subprocess_env(**extra: str) -> dict[str, str]:
 
 
 class TinyStage:
-    """Placeholder replaced below (keeps the import of vipr.models.stage lazy for `vipr --help` speed)."""
+    """Placeholder replaced below (keeps the import of vipr.stages.base lazy for `vipr --help` speed)."""
 
 
 def _tiny_stage():
-    from vipr.models.stage import StageModule
+    from vipr.stages.base import StageModule
 
     class TinyStageModule(StageModule):
         """A vipr stage (``stage = "tiny"``) of three dense layers: fast steps, multi-megabyte checkpoints.

@@ -9,10 +9,10 @@ import pytest
 from datasets import known_poses, write_image, write_industry_csv, write_seven_scenes
 from reliability_helpers import CONFIGS
 
-from vipr.cli import main
+from vipr.orchestration.cli import main
 from vipr.data.datamodule import PoseDataModule
 from vipr.data.validation import check_image, frame_gaps, read_validated
-from vipr.errors import DataError
+from vipr.core.errors import DataError
 
 
 @pytest.fixture

@@ -9,7 +9,7 @@ import pytest
 import torch
 from reliability_helpers import CONFIGS, subprocess_env, tiny_config
 
-from vipr.cli import main
+from vipr.orchestration.cli import main
 
 
 def rpr(tmp_path, *extra):

@@ -19,7 +19,7 @@ import torch
 from test_flow_cache import RAW, consecutive_pairs, write_stream
 
 from vipr.flow import DisBackend, FlowCache, flow_from_files, zone_features
-from vipr.io import TEMP_PREFIX
+from vipr.core.files import TEMP_PREFIX
 
 
 def _write_forever(root: str, paths: list[str], seed: int) -> None:

@@ -9,8 +9,8 @@ import pytest
 import torch
 from lightning.pytorch.trainer.connectors.checkpoint_connector import _CheckpointConnector
 
-from vipr.checkpointing import TEMP_STEM, AtomicCheckpointIO, NonFiniteError, backup_path, clean_temp_files
-from vipr.errors import ConfigError
+from vipr.orchestration.checkpoint_io import TEMP_STEM, AtomicCheckpointIO, NonFiniteError, backup_path, clean_temp_files
+from vipr.core.errors import ConfigError
 
 
 def checkpoint(value: float) -> dict:
@@ -40,7 +40,7 @@ def test_keeps_the_previous_checkpoint_and_falls_back_to_it(tmp_path, caplog):
     assert io.load_checkpoint(path)["global_step"] == 2
     assert torch.load(backup_path(path), weights_only=True)["global_step"] == 1
     path.write_bytes(path.read_bytes()[:100])  # e.g. a copy cut short outside vipr
-    with caplog.at_level("WARNING", logger="vipr.checkpointing"):
+    with caplog.at_level("WARNING", logger="vipr.orchestration.checkpoint_io"):
         assert io.load_checkpoint(path)["global_step"] == 1
     assert "loading the previous checkpoint" in caplog.text and str(backup_path(path)) in caplog.text
 
@@ -108,7 +108,7 @@ def test_leftovers_do_not_confuse_lightning_and_are_cleaned(tmp_path):
 def test_every_stage_gets_the_plugin_and_a_config_may_bring_its_own(tmp_path):
     from lightning.pytorch.plugins import TorchCheckpointIO
 
-    from vipr.cli import run_lightning_cli
+    from vipr.orchestration.cli import run_lightning_cli
 
     config = tmp_path / "c.yaml"
     config.write_text("model:\n  class_path: tiny_lightning.TinyRegressor\ndata:\n  class_path: tiny_lightning.TinyData\n"

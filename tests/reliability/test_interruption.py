@@ -21,7 +21,7 @@ import pytest
 import torch
 from reliability_helpers import CONFIGS, callbacks_overlay, subprocess_env, weights
 
-from vipr.cli import main
+from vipr.orchestration.cli import main
 
 
 def records(path: Path) -> list[dict]:

@@ -20,12 +20,12 @@ import pytest
 import torch
 from reliability_helpers import tiny_config
 
-from vipr.checkpointing import BACKUP_SUFFIX, TEMP_STEM
+from vipr.orchestration.checkpoint_io import BACKUP_SUFFIX, TEMP_STEM
 
 
 def _fit(args: list[str]) -> None:
     torch.set_num_threads(1)
-    from vipr.cli import main
+    from vipr.orchestration.cli import main
 
     os._exit(main(args))
 

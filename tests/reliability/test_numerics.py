@@ -8,10 +8,10 @@ import torch
 import yaml
 from reliability_helpers import tiny_config, weights
 
-from vipr.cli import main
-from vipr.evaluation import PoseEvaluation
-from vipr.geometry import pose_loss, quaternion_normalize
-from vipr.models.rpr import RPRModule
+from vipr.orchestration.cli import main
+from vipr.stages.metrics import PoseEvaluation
+from vipr.core.geometry import pose_loss, quaternion_normalize
+from vipr.stages.rpr import RPRModule
 
 
 def fit_tiny(tmp_path, *extra, callbacks=(), **model):

@@ -1,6 +1,6 @@
 """Resume parity: N steps in one run equal K steps + a resume to N (per-step losses and final weights).
 
-Exact on CPU: the checkpoint carries the random states (vipr.models.stage) and the training
+Exact on CPU: the checkpoint carries the random states (vipr.stages.base) and the training
 order depends only on (seed, epoch) and the trainer's progress (vipr.data.resumable), so the
 resumed steps see the same batches, augmentation and dropout as the uninterrupted run.
 """
@@ -11,7 +11,7 @@ import pytest
 import torch
 from reliability_helpers import apr_args, callbacks_overlay, pe_args, read_steps, rpr_args, weights
 
-from vipr.cli import main
+from vipr.orchestration.cli import main
 
 STAGES = {"apr": (apr_args, 5, 7), "rpr": (rpr_args, 6, 8), "pe": (None, 4, 6)}  # (arguments, steps an epoch, mid-epoch step)
 

@@ -12,10 +12,10 @@ import pytest
 import torch
 from reliability_helpers import tiny_config
 
-from vipr.cli import main
-from vipr.errors import ConfigError
-from vipr.models.loading import load_stage
-from vipr.models.rpr import RPRModule
+from vipr.orchestration.cli import main
+from vipr.core.errors import ConfigError
+from vipr.stages.checkpoints import load_stage
+from vipr.stages.rpr import RPRModule
 
 REPOSITORY = Path(__file__).parents[2]
 SOURCES = sorted([*(REPOSITORY / "src").rglob("*.py"), *(REPOSITORY / "callbacks").rglob("*.py")])

@@ -15,9 +15,9 @@ import pytest
 import torch
 from reliability_helpers import apr_args, callbacks_overlay, read_steps, rpr_args, subprocess_env, weights
 
-from vipr.checkpointing import resolve_ckpt_path
-from vipr.cli import main
-from vipr.errors import ConfigError
+from vipr.orchestration.checkpoint_io import resolve_ckpt_path
+from vipr.orchestration.cli import main
+from vipr.core.errors import ConfigError
 
 SLURM = {"SLURM_NTASKS": "1", "SLURM_JOB_NAME": "vipr-test", "SLURM_JOB_ID": "4242", "SLURM_PROCID": "0",
          "SLURM_LOCALID": "0", "SLURM_NODEID": "0"}

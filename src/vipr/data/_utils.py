@@ -1,6 +1,6 @@
 """Parsing helpers shared by the dataset readers (sevenscenes, cambridge, industry_csv).
 
-Every helper raises :class:`~vipr.errors.DataError` with a message of the form
+Every helper raises :class:`~vipr.core.errors.DataError` with a message of the form
 ``<file>:<line>: <what was expected>, got <what was found>`` (the line where there is one), so
 that a user can open the file and fix it.
 """
@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Literal
 
 from vipr.data.records import WINDOW_SIZE
-from vipr.errors import DataError
+from vipr.core.errors import DataError
 
 Split = Literal["train", "test"]
 SPLITS: tuple[str, ...] = ("train", "test")

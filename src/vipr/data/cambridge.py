@@ -37,7 +37,7 @@ from vipr.data._utils import (
     unit_quaternion,
 )
 from vipr.data.records import Sequence
-from vipr.errors import DataError
+from vipr.core.errors import DataError
 
 __all__ = ["read_cambridge", "SPLIT_FILES"]
 

@@ -41,7 +41,7 @@ from vipr.data.resumable import (ResumableDataLoader, ResumableSampler, leave_st
                                  trainer_progress)
 from vipr.data.validation import read_validated
 from vipr.data.statistics import TrainingStatistics, load_or_compute_statistics
-from vipr.errors import ConfigError, DataError
+from vipr.core.errors import ConfigError, DataError
 from vipr.flow.backend import FlowBackend
 from vipr.flow.cache import FlowCache
 from vipr.flow.settings import FlowSettings

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import torch
 
-from vipr.errors import DataError
+from vipr.core.errors import DataError
 
 # OpenCV's own threads fight DataLoader workers for the same cores.
 cv2.setNumThreads(1)

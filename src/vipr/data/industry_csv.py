@@ -45,7 +45,7 @@ from vipr.data._utils import (
     unit_quaternion,
 )
 from vipr.data.records import Sequence
-from vipr.errors import DataError
+from vipr.core.errors import DataError
 
 __all__ = ["read_industry_csv", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "SPLIT_FILES"]
 

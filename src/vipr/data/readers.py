@@ -18,7 +18,7 @@ from vipr.data.cambridge import read_cambridge
 from vipr.data.industry_csv import read_industry_csv
 from vipr.data.records import Sequence
 from vipr.data.sevenscenes import read_seven_scenes
-from vipr.errors import DataError
+from vipr.core.errors import DataError
 
 __all__ = ["read_sequences", "FORMATS", "Format"]
 

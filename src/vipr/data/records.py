@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from vipr.errors import DataError
+from vipr.core.errors import DataError
 
 WINDOW_SIZE = 4
 

@@ -44,8 +44,8 @@ from vipr.data._utils import (
     scene_folders,
 )
 from vipr.data.records import Intrinsics, Sequence
-from vipr.errors import DataError
-from vipr.geometry import is_rotation_matrix, matrix_to_quaternion
+from vipr.core.errors import DataError
+from vipr.core.geometry import is_rotation_matrix, matrix_to_quaternion
 
 __all__ = ["read_seven_scenes", "read_pose_file", "read_depth", "SPLIT_FILES"]
 

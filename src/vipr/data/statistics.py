@@ -19,7 +19,7 @@ import torch
 
 from vipr.data.images import load_rgb
 from vipr.data.records import Sequence
-from vipr.io import atomic_write_json
+from vipr.core.files import atomic_write_json
 
 SAMPLE_FRAMES = 256
 

@@ -17,7 +17,7 @@ Images that passed are remembered in ``<cache_dir>/validated-images.json`` by si
 ctime (as the flow cache's image index does), so a later run, a resumed one or another stage
 only stats them: from then on no image is opened before the batches need it.
 
-All problems of a split are gathered into one :class:`~vipr.errors.DataError`, one line each,
+All problems of a split are gathered into one :class:`~vipr.core.errors.DataError`, one line each,
 also when the reader itself refuses the split (its problems, and then those of every image file
 under the root, grouped by folder). The checks depend only on the files, so every DDP rank
 reaches the same verdict.
@@ -38,8 +38,8 @@ import torch
 
 from vipr.data.readers import Format, read_sequences
 from vipr.data.records import Sequence
-from vipr.errors import DataError
-from vipr.io import atomic_write_json
+from vipr.core.errors import DataError
+from vipr.core.files import atomic_write_json
 
 logger = logging.getLogger(__name__)
 

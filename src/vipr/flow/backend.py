@@ -9,7 +9,7 @@ Conventions, shared by all backends:
   device. It is the forward flow from ``image1`` to ``image2``: the scene point at pixel
   ``(u, v)`` of image1 (u = column, v = row) is at ``(u + flow[0, v, u], v + flow[1, v, u])`` in
   image2 — channel 0 is Δu (x, right), channel 1 is Δv (y, down), the layout of
-  :func:`vipr.camera.flow_from_depth`.
+  :func:`vipr.core.camera.flow_from_depth`.
 * :meth:`FlowBackend.identity` lists everything that changes the output (backend name, a hash
   of the weights, settings); the flow cache builds its keys from it.
 * :attr:`FlowBackend.device_policy` says where a backend computes: ``"cpu"`` backends (OpenCV)

@@ -19,7 +19,7 @@ Layout under ``root``::
     index/                              the image index
 
 256 shard folders keep any one folder to a few thousand files per million entries. Entries are
-``.npy`` written by :func:`vipr.io.atomic_save_npy` (temp file in the same folder, fsync,
+``.npy`` written by :func:`vipr.core.files.atomic_save_npy` (temp file in the same folder, fsync,
 ``os.replace``), read with ``allow_pickle=False``. Processes writing the same key at once write
 identical bytes and the last ``os.replace`` wins, so readers see a whole entry or none. An
 entry that does not load, has the wrong shape or dtype, or holds non-finite values counts as
@@ -43,7 +43,7 @@ from vipr.flow.backend import FlowBackend
 from vipr.flow.index import ImageDigestIndex
 from vipr.flow.preprocessing import FlowPreprocessing, ImagePair, flow_from_files
 from vipr.flow.zones import UNITS, ZONES, Units, feature_size, zone_features
-from vipr.io import TEMP_PREFIX, atomic_save_npy, atomic_write_json
+from vipr.core.files import TEMP_PREFIX, atomic_save_npy, atomic_write_json
 
 logger = logging.getLogger(__name__)
 

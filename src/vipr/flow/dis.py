@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import torch
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 from vipr.flow.backend import FlowBackend
 
 Preset = Literal["ultrafast", "fast", "medium"]

@@ -13,7 +13,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any, Literal
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 from vipr.flow.backend import FlowBackend
 from vipr.flow.dis import DisBackend
 from vipr.flow.flownet2s import FlowNet2SBackend

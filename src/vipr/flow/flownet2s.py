@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 from vipr.flow.backend import TorchFlowBackend, state_dict_sha256
 from vipr.flow.weights import load_weights
 

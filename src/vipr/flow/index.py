@@ -18,7 +18,7 @@ On disk (``folder``)::
     images-<pid>-<id>.json   a segment: rows one process added since its last flush
 
 Several processes (DataLoader workers) add rows at once, so each flush writes its new rows as
-a new segment (atomically, :mod:`vipr.io`) instead of rewriting a shared file; readers merge
+a new segment (atomically, :mod:`vipr.core.files`) instead of rewriting a shared file; readers merge
 the main file and all segments, preferring the row with the newer mtime; :meth:`compact`
 folds segments into ``images.json``. A row lost to a race (two processes compacting at once)
 or never flushed (a killed worker) only costs hashing that image again: rows are checked
@@ -35,7 +35,7 @@ import uuid
 from pathlib import Path
 
 from vipr.flow._hashing import file_sha256
-from vipr.io import TEMP_PREFIX, atomic_write_json
+from vipr.core.files import TEMP_PREFIX, atomic_write_json
 
 logger = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 
 from vipr.data.images import load_rgb
-from vipr.errors import ConfigError, DataError
+from vipr.core.errors import ConfigError, DataError
 from vipr.flow.backend import FlowBackend
 
 ImagePair = tuple[str | Path, str | Path]

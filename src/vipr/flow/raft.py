@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torchvision.models.optical_flow import raft_large, raft_small
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 from vipr.flow.backend import TorchFlowBackend, state_dict_sha256
 from vipr.flow.weights import load_weights
 

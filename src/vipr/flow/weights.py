@@ -1,7 +1,7 @@
 """Loading a flow network's weights from a local file (nothing is ever downloaded).
 
 Files are read with ``torch.load(weights_only=True)``: tensors and plain containers only, no
-pickled code. Every failure is a :class:`~vipr.errors.ConfigError` that names the file and,
+pickled code. Every failure is a :class:`~vipr.core.errors.ConfigError` that names the file and,
 for a file that does not fit the network, a few of the offending keys.
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 from vipr.flow._hashing import file_sha256
 
 _SHOWN_KEYS = 4  # how many offending keys an error message lists

@@ -3,7 +3,7 @@
     vipr predict --pe-checkpoint runs/quickstart/pe/checkpoints/last.ckpt --images DIR --out poses.tum
     vipr predict --pe-checkpoint … --video drive.avi --out poses.tum --out poses.csv
 
-``vipr predict --config …`` (LightningCLI, on a dataset split) is unchanged: ``vipr.cli.main``
+``vipr predict --config …`` (LightningCLI, on a dataset split) is unchanged: ``vipr.orchestration.cli.main``
 hands ``predict`` here only when it is given ``--images`` or ``--video``.
 
 Outputs, chosen by suffix (several ``--out`` allowed):
@@ -23,10 +23,10 @@ import sys
 from collections.abc import Iterable
 from pathlib import Path
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 from vipr.inference.frames import Frame, folder_frames, folder_images, video_frames
 from vipr.inference.streaming import StreamingPose, StreamingViPR
-from vipr.io import atomic_write_text
+from vipr.core.files import atomic_write_text
 
 #: Arguments that make ``vipr predict`` this command rather than LightningCLI's.
 STREAMING_FLAGS = ("--images", "--video", "--pe-checkpoint")
@@ -102,7 +102,7 @@ def csv_text(results: list[tuple[Frame, StreamingPose]], sequence: str) -> str:
 
 
 def predict(args: list[str]) -> None:
-    """The ``vipr predict --images|--video`` command (raw arguments, see :mod:`vipr.cli`)."""
+    """The ``vipr predict --images|--video`` command (raw arguments, see :mod:`vipr.orchestration.cli`)."""
     options = parser().parse_args(args)
     formats = [(path, output_format(path)) for path in options.out]
     source = Path(options.images or options.video).expanduser()

@@ -36,7 +36,7 @@ from torch.export import Dim
 
 from vipr.flow.zones import ZONES, feature_size
 from vipr.inference.streaming import LATENCY_FRAMES, StreamingViPR
-from vipr.io import atomic_write_bytes, atomic_write_json
+from vipr.core.files import atomic_write_bytes, atomic_write_json
 from vipr.nets.apr import FEATURE_SIZE
 
 NAMES = ("apr_encoder", "apr_heads", "rpr", "pe")
@@ -120,7 +120,7 @@ def load_programs(folder: str | Path) -> dict[str, nn.Module]:
 
 
 def export_command(args: list[str]) -> None:
-    """The ``vipr export`` command (raw arguments, see :mod:`vipr.cli`)."""
+    """The ``vipr export`` command (raw arguments, see :mod:`vipr.orchestration.cli`)."""
     parser = argparse.ArgumentParser(prog="vipr export", description=__doc__.splitlines()[0])
     parser.add_argument("--pe-checkpoint", required=True, metavar="CKPT", help="the PE stage's checkpoint")
     parser.add_argument("--apr-checkpoint", metavar="CKPT", help="instead of the PE's hparams.apr_checkpoint")

@@ -18,7 +18,7 @@ import numpy as np
 
 # The same decoding and resizing as training (vipr.data.images.load_rgb is these two steps).
 from vipr.data.images import decode_bgr
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import yaml
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 from vipr.flow.settings import FlowSettings
-from vipr.models.loading import read_checkpoint
+from vipr.stages.checkpoints import read_checkpoint
 
 
 @dataclass(frozen=True)

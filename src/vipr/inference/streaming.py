@@ -31,14 +31,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 from vipr.flow.backend import FlowBackend
 from vipr.flow.preprocessing import FlowPreprocessing
 from vipr.flow.zones import ZONES, zone_features
 from vipr.data.images import resized_rgb
 from vipr.inference.settings import InputSettings, input_settings
 from vipr.inference.stages import EncoderStage, HeadsStage, PEStage, RPRStage
-from vipr.models.loading import load_stage
+from vipr.stages.checkpoints import load_stage
 
 #: Frames between the newest frame and the frame whose pose is output (window t-1 … t+2).
 LATENCY_FRAMES = 2

@@ -16,7 +16,7 @@ import torch
 from torch import nn
 from torchvision.models import googlenet
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 
 FEATURE_SIZE = 1024
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from vipr.geometry import quaternion_normalize, quaternion_rotate
+from vipr.core.geometry import quaternion_normalize, quaternion_rotate
 
 INPUT_SIZE = 14
 

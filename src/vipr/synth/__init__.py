@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from vipr.errors import ViprError
+from vipr.core.errors import ViprError
 from vipr.synth.effects import Effects
 from vipr.synth.generation import GENERATOR_VERSION, generate, plan_runs
 from vipr.synth.layouts import SceneSpec, build_scene

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from vipr.camera import backproject, pixel_grid, project, relative_transform, transform_points
+from vipr.core.camera import backproject, pixel_grid, project, relative_transform, transform_points
 
 __all__ = ["Effects", "apply_lighting", "motion_blur", "add_noise", "to_uint8"]
 

@@ -25,7 +25,7 @@ import torch
 from tqdm.auto import tqdm
 
 import vipr
-from vipr.errors import ViprError
+from vipr.core.errors import ViprError
 from vipr.synth.effects import add_noise, apply_lighting, motion_blur, to_uint8
 from vipr.synth.layouts import build_scene
 from vipr.synth.presets import Preset, Run

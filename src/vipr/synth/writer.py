@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 import torch
 
-from vipr.errors import ViprError
+from vipr.core.errors import ViprError
 
 __all__ = [
     "atomic_folder",

@@ -6,7 +6,7 @@ fills is exactly the one that training reads (same backend, weights, preprocessi
 
 from __future__ import annotations
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 
 SPLITS = ("train", "validation", "test")
 
@@ -16,7 +16,7 @@ def cache_flow(args: list[str]) -> dict:
 
     Returns the cache counters (``hits``, ``misses``, ``corrupt``, index counters), also printed.
     """
-    from vipr.cli import run_lightning_cli
+    from vipr.orchestration.cli import run_lightning_cli
 
     if any(arg in ("-h", "--help") for arg in args):
         print("usage: vipr cache-flow --config CONFIG [--config …] [--data.KEY VALUE …]\n\n"

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import torch
 
-from vipr.geometry import median_summary, orientation_error_deg, position_error, quaternion_hemisphere, quaternion_normalize
-from vipr.io import atomic_write_json, atomic_write_text
+from vipr.core.geometry import median_summary, orientation_error_deg, position_error, quaternion_hemisphere, quaternion_normalize
+from vipr.core.files import atomic_write_json, atomic_write_text
 
 class PoseEvaluation:
     """Accumulates predicted and true poses of frames, then summarises them as medians."""

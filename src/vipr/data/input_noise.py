@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import torch
 from kornia.geometry.conversions import axis_angle_to_quaternion
 
-from vipr.geometry import quaternion_conjugate, quaternion_hemisphere, quaternion_multiply, quaternion_normalize
+from vipr.core.geometry import quaternion_conjugate, quaternion_hemisphere, quaternion_multiply, quaternion_normalize
 
 
 @dataclass

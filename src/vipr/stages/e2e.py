@@ -16,11 +16,11 @@ from pathlib import Path
 
 import torch
 
-from vipr.errors import ConfigError
-from vipr.evaluation import PoseEvaluation
-from vipr.geometry import pose_loss
-from vipr.models.pe import missing_checkpoint_message
-from vipr.models.stage import AbsolutePoseStage
+from vipr.core.errors import ConfigError
+from vipr.stages.metrics import PoseEvaluation
+from vipr.core.geometry import pose_loss
+from vipr.stages.pe import missing_checkpoint_message
+from vipr.stages.base import AbsolutePoseStage
 from vipr.nets.e2e import EndToEndPoseNet
 
 STAGE = "e2e"
@@ -77,8 +77,8 @@ class E2EModule(AbsolutePoseStage):
         return Path(path).expanduser()
 
     def _check_data(self, datamodule) -> None:
-        from vipr.models.loading import read_stage_checkpoint
-        from vipr.models.pe_inputs import stage_data_settings
+        from vipr.stages.checkpoints import read_stage_checkpoint
+        from vipr.data.stage_inputs import stage_data_settings
 
         ours = datamodule.settings()
         for stage, keys in (("apr", ("image_frames", "short_side", "crop")), ("rpr", ("flow",))):
@@ -98,7 +98,7 @@ class E2EModule(AbsolutePoseStage):
         self._check_data(datamodule)
         if bool(self.initialised):
             return
-        from vipr.models.loading import load_stage
+        from vipr.stages.checkpoints import load_stage
 
         apr = load_stage(self._checkpoint("apr"), "apr", key="model.apr_checkpoint")
         rpr = load_stage(self._checkpoint("rpr"), "rpr", key="model.rpr_checkpoint")

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from vipr.errors import ConfigError, TrainingInterrupted, ViprError
+from vipr.core.errors import ConfigError, TrainingInterrupted, ViprError
 
 # Applied before any --config: what every stage shares.
 DEFAULTS = Path(__file__).with_name("defaults.yaml")
@@ -49,17 +49,17 @@ class Command:
 
 EXTRA_COMMANDS = {
     "synth": Command("vipr.synth:synth", "generate a synthetic warehouse dataset (7-Scenes layout)"),
-    "cache-flow": Command("vipr.flow.command:cache_flow", "fill the flow cache of a config ahead of training",
+    "cache-flow": Command("vipr.orchestration.cache_flow:cache_flow", "fill the flow cache of a config ahead of training",
                           raw_arguments=True),
-    "pipeline": Command("vipr.pipeline:command", "the main job: data, APR, RPR, PE and baselines, then the report",
+    "pipeline": Command("vipr.orchestration.pipeline:command", "the main job: data, APR, RPR, PE and baselines, then the report",
                         raw_arguments=True),
-    "report": Command("vipr.report:command", "rebuild the paper's Table 1 from tested run folders",
+    "report": Command("vipr.runs.report:command", "rebuild the paper's Table 1 from tested run folders",
                       raw_arguments=True),
-    "fuse": Command("vipr.fusion:command", "classical baseline: EKF + RTS smoother fusing tested APR and RPR runs",
+    "fuse": Command("vipr.baselines.fusion:command", "classical baseline: EKF + RTS smoother fusing tested APR and RPR runs",
                     raw_arguments=True),
     "export": Command("vipr.inference.export:export_command", "export the APR, RPR and PE networks (torch.export)",
                       raw_arguments=True),
-    "sweep": Command("vipr.sweep:sweep", "grid search over config values (local runs or one SLURM job array)",
+    "sweep": Command("vipr.orchestration.sweep:sweep", "grid search over config values (local runs or one SLURM job array)",
                      raw_arguments=True),
 }
 
@@ -102,14 +102,14 @@ def lightning_cli_class():
     Unless a logger is configured, a CSVLogger writes ``logs/<command>/version_N/metrics.csv``
     there, a new version per run, so that a resumed or test run never overwrites the metrics
     of an earlier one, and a WandbLogger writes an offline run under ``wandb/`` (see
-    :mod:`vipr.loggers`; ``WANDB_MODE=disabled`` leaves it out).
+    :mod:`vipr.orchestration.loggers`; ``WANDB_MODE=disabled`` leaves it out).
     """
     from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 
-    from vipr.checkpointing import AtomicCheckpointIO, check_checkpoint_stage, resolve_ckpt_path
-    from vipr.loggers import RunImages, default_loggers
+    from vipr.orchestration.checkpoint_io import AtomicCheckpointIO, check_checkpoint_stage, resolve_ckpt_path
+    from vipr.orchestration.loggers import RunImages, default_loggers
 
     class RunFolderSaveConfig(SaveConfigCallback):
         """Saves the resolved config of a fit as ``<run folder>/config.yaml`` (other commands:
@@ -158,7 +158,7 @@ def lightning_cli_class():
             if trainer_config.get("enable_checkpointing") is False:
                 callbacks = [callback for callback in callbacks if not isinstance(callback, ModelCheckpoint)]
             # Atomic, fsynced checkpoint writes in the run folder, weights-only loads
-            # (vipr.checkpointing), unless the config brings its own CheckpointIO plugin.
+            # (vipr.orchestration.checkpoint_io), unless the config brings its own CheckpointIO plugin.
             plugins = trainer_config.get("plugins") or []
             plugins = list(plugins) if isinstance(plugins, (list, tuple)) else [plugins]
             if not any(isinstance(plugin, CheckpointIO) for plugin in plugins):
@@ -193,7 +193,7 @@ def lightning_cli_class():
         def _prepare_subcommand_kwargs(self, subcommand: str) -> dict:
             kwargs = super()._prepare_subcommand_kwargs(subcommand)
             if "ckpt_path" in kwargs:
-                # `last` also considers SLURM hpc checkpoints; see vipr.checkpointing.
+                # `last` also considers SLURM hpc checkpoints; see vipr.orchestration.checkpoint_io.
                 kwargs["ckpt_path"] = resolve_ckpt_path(self.trainer, subcommand, kwargs["ckpt_path"])
             return kwargs
 

@@ -3,7 +3,7 @@
 The PE trains on the outputs of two finished stages, named by ``model.apr_checkpoint`` and
 ``model.rpr_checkpoint``. On ``setup`` it loads them (``weights_only=True``, stage checked),
 runs them once over every window of the splits it needs and caches the results
-(:mod:`vipr.models.pe_inputs`); the PE's own DataModule therefore loads no images and no flow
+(:mod:`vipr.data.stage_inputs`); the PE's own DataModule therefore loads no images and no flow
 (``image_frames: []``, no ``flow`` section): its batches carry only the true poses and the
 window keys (sequence, start) that select the cached predictions.
 
@@ -21,7 +21,7 @@ Two choices the paper leaves open, both configurable:
 * ``remedy`` against the PE learning to copy the APR on its own training images:
   ``augmented`` (default) uses APR predictions of randomly augmented training views
   (``augmented_views`` of them, one per epoch in turn); ``noise`` adds noise calibrated on the
-  held-out validation frames (:mod:`vipr.models.pe_noise`); ``both``; ``none`` reproduces the
+  held-out validation frames (:mod:`vipr.data.input_noise`); ``both``; ``none`` reproduces the
   trap. On the quickstart data ``augmented`` gave the lowest test position error of the four in
   two runs (README, PE section).
 """
@@ -34,13 +34,13 @@ from typing import Literal
 import torch
 from torch import nn
 
-from vipr.errors import ConfigError
-from vipr.evaluation import PoseEvaluation
-from vipr.geometry import pose_loss, position_error, quaternion_normalize
-from vipr.models.pe_inputs import (WindowPredictions, cache_key, compute_window_predictions, load_or_compute,
+from vipr.core.errors import ConfigError
+from vipr.stages.metrics import PoseEvaluation
+from vipr.core.geometry import pose_loss, position_error, quaternion_normalize
+from vipr.data.stage_inputs import (WindowPredictions, cache_key, compute_window_predictions, load_or_compute,
                                    stage_data_settings)
-from vipr.models.pe_noise import InputNoise, calibrate
-from vipr.models.stage import AbsolutePoseStage
+from vipr.data.input_noise import InputNoise, calibrate
+from vipr.stages.base import AbsolutePoseStage
 from vipr.nets.pe import INPUT_SIZE, PoseEstimationNet, pose_estimation_inputs
 
 STAGE = "pe"
@@ -152,7 +152,7 @@ class PEModule(AbsolutePoseStage):
     # -- the stage inputs ------------------------------------------------------------------
     def load_stages(self, device: torch.device | str = "cpu"):
         """The APR and RPR LightningModules of ``apr_checkpoint`` and ``rpr_checkpoint``."""
-        from vipr.models.loading import load_stage
+        from vipr.stages.checkpoints import load_stage
 
         stages = []
         for stage in ("apr", "rpr"):
@@ -166,7 +166,7 @@ class PEModule(AbsolutePoseStage):
         """A DataModule over the PE's dataset that prepares frames as the stages were trained."""
         from vipr.data.datamodule import PoseDataModule
         from vipr.flow.settings import FlowSettings
-        from vipr.models.loading import read_stage_checkpoint
+        from vipr.stages.checkpoints import read_stage_checkpoint
 
         settings = {}
         for stage in ("apr", "rpr"):

@@ -21,7 +21,7 @@ finished when its ``done.json`` is there (written atomically after its test); a 
 A stage with a checkpoint but no ``done.json`` was interrupted: its fit resumes from
 ``checkpoints/last.ckpt``. ``--redo STAGE`` trains a stage (and the stages built on it) again.
 Finally ``<out>/report.json``, ``report.md``, the plots and the TUM trajectories are written
-(:mod:`vipr.report`).
+(:mod:`vipr.runs.report`).
 """
 
 from __future__ import annotations
@@ -31,13 +31,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from vipr.errors import ConfigError, TrainingInterrupted, ViprError
-from vipr.io import atomic_write_json
+from vipr.core.errors import ConfigError, TrainingInterrupted, ViprError
+from vipr.core.files import atomic_write_json
 
 # Stages that start from the APR and RPR checkpoints.
 DEPENDENT = ("pe", "pe_no_remedy", "e2e")
 # Stages that are no training run: the classical fusion of the tested APR and RPR runs
-# (vipr.fusion, an extended Kalman filter); their config list is empty.
+# (vipr.baselines.fusion, an extended Kalman filter); their config list is empty.
 CLASSICAL = ("fusion_ekf",)
 KNOWN_KEYS = {"name", "out", "data", "stages", "arguments"}
 
@@ -111,7 +111,7 @@ def run_cli(arguments: list[str]) -> None:
 
     import torch
 
-    from vipr.cli import main
+    from vipr.orchestration.cli import main
 
     threads = torch.get_num_threads()
     try:
@@ -144,7 +144,7 @@ def run_stage(config: PipelineConfig, stage: str) -> str:
     """Fit (or resume) and test one stage; returns what was done."""
     folder = config.out / stage
     if stage in CLASSICAL:
-        from vipr.fusion import fuse_runs
+        from vipr.baselines.fusion import fuse_runs
 
         fuse_runs(config.out / "apr", config.out / "rpr", folder, data=str(config.root))
         atomic_write_json(folder / "done.json", {"stage": stage, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
@@ -195,7 +195,7 @@ def pipeline(config: str, redo: list[str] | None = None) -> Path:
         say(f"[{index}/{len(stages)}] {stage}: fit and test in {folder}")
         done = run_stage(settings, stage)
         say(f"[{index}/{len(stages)}] {stage}: {done}{'' if done == 'fused' else ' and tested'}")
-    from vipr.report import build_report, markdown
+    from vipr.runs.report import build_report, markdown
 
     result = build_report([settings.out / stage for stage in stages], settings.out, data=str(settings.root),
                           dataset=settings.name)

@@ -4,7 +4,7 @@ Lightning's default (``TorchCheckpointIO``) stages a checkpoint in the system te
 moves it into place, which is a copy (neither atomic nor fsynced) when the run folder is on
 another filesystem, as on most clusters: a job killed during that copy leaves a half-written
 ``last.ckpt``. :class:`AtomicCheckpointIO`, used by every stage (wired in
-:meth:`vipr.cli.ViprCLI.instantiate_trainer` unless a config brings its own CheckpointIO):
+:meth:`vipr.orchestration.cli.ViprCLI.instantiate_trainer` unless a config brings its own CheckpointIO):
 
 * writes ``<folder>/.tmp-checkpoint-<hex>`` in the checkpoint's own folder, fsyncs it, and
   publishes it with ``os.replace`` (atomic within one filesystem), then fsyncs the folder;
@@ -14,7 +14,7 @@ another filesystem, as on most clusters: a job killed during that copy leaves a 
   with a warning;
 * refuses to save weights that are not finite (:class:`NonFiniteError`);
 * loads with ``torch.load(weights_only=True)`` only: a pickled payload is refused with a
-  :class:`~vipr.errors.ConfigError` naming the file, and nothing in it runs.
+  :class:`~vipr.core.errors.ConfigError` naming the file, and nothing in it runs.
 
 Temp names hold neither ``ckpt_`` nor ``.ckpt``: Lightning numbers SLURM checkpoints by parsing
 the digits of every file whose name contains ``ckpt_`` (``hpc_ckpt_<N>.ckpt``), and picks
@@ -35,8 +35,8 @@ from typing import Any
 import torch
 from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
 
-from vipr.errors import ConfigError, ViprError
-from vipr.io import TEMP_PREFIX
+from vipr.core.errors import ConfigError, ViprError
+from vipr.core.files import TEMP_PREFIX
 
 logger = logging.getLogger(__name__)
 

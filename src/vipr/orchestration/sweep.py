@@ -21,7 +21,7 @@ Conventions:
   point's fit (and test, if asked) exited with status 0, so an interrupted point is not
   finished: it is run again with ``--ckpt_path last``, which resumes from its newest checkpoint
   (``checkpoints/last.ckpt``, or Lightning's ``hpc_ckpt_N.ckpt`` after SIGUSR1 and requeue on
-  SLURM; see :func:`vipr.checkpointing.resolve_ckpt_path`) or starts fresh when it has none.
+  SLURM; see :func:`vipr.orchestration.checkpoint_io.resolve_ckpt_path`) or starts fresh when it has none.
   Finished points are skipped.
 * ``<out>/sweep.yaml`` is the sweep file as resolved (absolute config paths); ``--report``
   reads it, so a report needs only the folder.
@@ -51,8 +51,8 @@ from pathlib import Path
 
 import yaml
 
-from vipr.errors import ConfigError, ViprError
-from vipr.io import atomic_write_text
+from vipr.core.errors import ConfigError, ViprError
+from vipr.core.files import atomic_write_text
 
 DONE = "done"
 SWEEP_FILE = "sweep.yaml"

@@ -1,7 +1,7 @@
 """Loading a trained stage from its checkpoint: safely, and only the stage that was asked for.
 
 Every stage checkpoint records the stage that wrote it (``checkpoint["vipr_stage"]``, see
-:class:`~vipr.models.stage.StageModule`). A later stage (PE, E2E, streaming inference) loads its
+:class:`~vipr.stages.base.StageModule`). A later stage (PE, E2E, streaming inference) loads its
 inputs through :func:`load_stage`, which reads with ``torch.load(weights_only=True)`` (tensors and
 plain containers only: a pickled payload is refused, nothing in it runs) and refuses a checkpoint
 of another stage with an error that names the file and both stages.
@@ -14,22 +14,22 @@ from pathlib import Path
 
 import torch
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 
 
 def stage_classes() -> dict[str, type]:
     """Stage name → LightningModule class (imported here to keep ``vipr --help`` light)."""
-    from vipr.models.apr import APRModule
-    from vipr.models.rpr import RPRModule
+    from vipr.stages.apr import APRModule
+    from vipr.stages.rpr import RPRModule
 
     classes = {"apr": APRModule, "rpr": RPRModule}
     try:
-        from vipr.models.pe import PEModule
+        from vipr.stages.pe import PEModule
         classes["pe"] = PEModule
     except ImportError:  # pragma: no cover - the PE module imports the two above
         pass
     try:
-        from vipr.models.e2e import E2EModule
+        from vipr.stages.e2e import E2EModule
         classes["e2e"] = E2EModule
     except ImportError:  # pragma: no cover
         pass

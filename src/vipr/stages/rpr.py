@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import torch
 
-from vipr.evaluation import PoseEvaluation
-from vipr.geometry import median_summary, orientation_error_deg, pose_loss, relative_pose
-from vipr.models.stage import StageModule
+from vipr.stages.metrics import PoseEvaluation
+from vipr.core.geometry import median_summary, orientation_error_deg, pose_loss, relative_pose
+from vipr.stages.base import StageModule
 from vipr.nets.rpr import RelativePoseNet
 
 STAGE = "rpr"

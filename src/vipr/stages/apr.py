@@ -13,10 +13,10 @@ import torch
 from torch import nn
 
 from vipr.data.statistics import TrainingStatistics
-from vipr.errors import ConfigError
-from vipr.evaluation import PoseEvaluation
-from vipr.geometry import pose_loss
-from vipr.models.stage import AbsolutePoseStage
+from vipr.core.errors import ConfigError
+from vipr.stages.metrics import PoseEvaluation
+from vipr.core.geometry import pose_loss
+from vipr.stages.base import AbsolutePoseStage
 from vipr.nets.apr import AbsolutePoseNet
 
 STAGE = "apr"

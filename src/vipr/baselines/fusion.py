@@ -30,7 +30,7 @@ enter only at the border, through rotation matrices, so ``q`` and ``−q`` are t
 Noise estimation (:func:`estimate_noise`): honest, never from the test split. The APR and RPR
 are run over the held-out **validation** windows (the tail of each training sequence, frames
 neither stage trained on; ``data.validation: holdout``), exactly as the PE computes its inputs
-(:mod:`vipr.models.pe_inputs`, same cache, so a pipeline that ran the PE computes nothing new),
+(:mod:`vipr.data.stage_inputs`, same cache, so a pipeline that ran the PE computes nothing new),
 and the residuals against the truth give the variances, φ and ``a``
 (:func:`noise_from_residuals`). This is the calibration the PE's noise remedy uses too.
 
@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vipr.errors import ConfigError, DataError
+from vipr.core.errors import ConfigError, DataError
 
 METHOD = "fusion_ekf"
 # Look-ahead of ViPR's PE: the pose of t uses the APR up to t+1 (and the RPR up to t+2).
@@ -93,7 +93,7 @@ def so3_log(R: np.ndarray) -> np.ndarray:
 
 def quaternions_to_matrices(q: np.ndarray) -> np.ndarray:
     """``(N, 3, 3)`` rotations of ``(N, 4)`` quaternions (w, x, y, z), any sign, any non-zero norm."""
-    from vipr.geometry import quaternion_to_matrix
+    from vipr.core.geometry import quaternion_to_matrix
 
     q = np.asarray(q, dtype=np.float64)
     if q.ndim != 2 or q.shape[1] != 4:
@@ -105,7 +105,7 @@ def quaternions_to_matrices(q: np.ndarray) -> np.ndarray:
 
 def matrices_to_quaternions(R: np.ndarray) -> np.ndarray:
     """``(N, 4)`` unit quaternions (w, x, y, z), hemisphere ``w >= 0``, of ``(N, 3, 3)`` rotations."""
-    from vipr.geometry import matrix_to_quaternion
+    from vipr.core.geometry import matrix_to_quaternion
 
     return matrix_to_quaternion(torch.from_numpy(np.asarray(R, dtype=np.float64))).numpy()
 
@@ -419,13 +419,13 @@ def method_name(lag: int | None) -> str:
 
 def _data_module(apr_run: Path, rpr_checkpoint: Path, apr_checkpoint: Path):
     """A PoseDataModule over the APR run's dataset that prepares frames as both stages were trained
-    (as :meth:`vipr.models.pe.PEModule._input_datamodule` does for the PE)."""
+    (as :meth:`vipr.stages.pe.PEModule._input_datamodule` does for the PE)."""
     from omegaconf import OmegaConf
 
     from vipr.data.datamodule import PoseDataModule
     from vipr.flow.settings import FlowSettings
-    from vipr.models.loading import read_stage_checkpoint
-    from vipr.models.pe_inputs import stage_data_settings
+    from vipr.stages.checkpoints import read_stage_checkpoint
+    from vipr.data.stage_inputs import stage_data_settings
 
     config_path = apr_run / "config.yaml"
     if not config_path.is_file():
@@ -457,9 +457,9 @@ def estimate_noise(apr_run: str | Path, rpr_run: str | Path, device: str = "cpu"
             raise ConfigError(f"{flag} {path.parent.parent}: no checkpoints/last.ckpt (needed to estimate the noise "
                               "on the validation frames; or pass --noise FILE)")
     # Imported only here: the data and flow modules take seconds to import.
-    from vipr.geometry import quaternion_to_matrix, relative_pose
-    from vipr.models.loading import load_stage
-    from vipr.models.pe_inputs import cache_key, compute_window_predictions, load_or_compute
+    from vipr.core.geometry import quaternion_to_matrix, relative_pose
+    from vipr.stages.checkpoints import load_stage
+    from vipr.data.stage_inputs import cache_key, compute_window_predictions, load_or_compute
     data = _data_module(apr_run, rpr_checkpoint, apr_checkpoint)
     data.setup("fit")
     windows = data.windows("validation")
@@ -517,7 +517,7 @@ def fuse_runs(apr_run: str | Path, rpr_run: str | Path, out: str | Path, *, lag:
 
     Args:
         apr_run, rpr_run: tested run folders of the APR and RPR stages.
-        out: the fusion's run folder (``<pipeline out>/fusion_ekf``); :func:`vipr.report.find_runs` reads it.
+        out: the fusion's run folder (``<pipeline out>/fusion_ekf``); :func:`vipr.runs.report.find_runs` reads it.
         lag: look-ahead in frames (see :func:`fuse_sequence`); the default 1 is ViPR's.
         noise: the error model; default: :func:`estimate_noise` on the validation windows.
         data, format: the dataset for the ground truth (default: the APR run's config.yaml).
@@ -525,8 +525,8 @@ def fuse_runs(apr_run: str | Path, rpr_run: str | Path, out: str | Path, *, lag:
     Returns:
         The metrics written (``position_median_m``, ``orientation_median_deg``, ``noise``, …).
     """
-    from vipr.evaluation import PoseEvaluation
-    from vipr.report import dataset_of, find_runs, ground_truth
+    from vipr.stages.metrics import PoseEvaluation
+    from vipr.runs.report import dataset_of, find_runs, ground_truth
 
     apr_run, rpr_run, out = Path(apr_run), Path(rpr_run), Path(out)
     apr = read_rows(apr_run / "predictions" / "test.csv", ABSOLUTE_COLUMNS)
@@ -576,7 +576,7 @@ def read_noise(path: str | Path) -> NoiseModel:
         noise = NoiseModel(**values)
     except TypeError as error:
         raise ConfigError(f"--noise {path}: not a noise model ({error}); expected the keys of "
-                          "vipr.fusion.NoiseModel, e.g. a fusion run's metrics.json") from None
+                          "vipr.baselines.fusion.NoiseModel, e.g. a fusion run's metrics.json") from None
     noise.check()
     return noise
 

@@ -1,7 +1,7 @@
 """What every stage's LightningModule shares: evaluation bookkeeping and the stage tag.
 
 A subclass sets ``stage`` (``"apr"``, ``"rpr"``, …), creates ``self.evaluation`` (a
-:class:`~vipr.evaluation.PoseEvaluation` or subclass) and implements ``_evaluate(batch, prefix)``
+:class:`~vipr.stages.metrics.PoseEvaluation` or subclass) and implements ``_evaluate(batch, prefix)``
 plus the epoch-end hooks that log and write its metrics.
 """
 
@@ -13,8 +13,8 @@ import numpy as np
 import torch
 from lightning.pytorch import LightningModule
 
-from vipr.errors import ConfigError
-from vipr.geometry import position_error
+from vipr.core.errors import ConfigError
+from vipr.core.geometry import position_error
 
 
 class StageModule(LightningModule):

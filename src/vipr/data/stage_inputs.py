@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vipr.errors import ConfigError
+from vipr.core.errors import ConfigError
 from vipr.flow._hashing import canonical_json, file_sha256
-from vipr.io import atomic_write_bytes
+from vipr.core.files import atomic_write_bytes
 
 # Where Lightning stores a DataModule's state_dict in a checkpoint: its class's qualified name.
 DATAMODULE_STATE = "PoseDataModule"
@@ -108,7 +108,7 @@ def compute_window_predictions(apr, rpr, loader, augmentation, device: torch.dev
     """Run the APR and RPR (eval mode) over every batch of ``loader``.
 
     Args:
-        apr, rpr: the stage LightningModules (:class:`~vipr.models.apr.APRModule`, ``RPRModule``).
+        apr, rpr: the stage LightningModules (:class:`~vipr.stages.apr.APRModule`, ``RPRModule``).
         loader: batches of the input DataModule: images of t-1, t, t+1 and zone features.
         augmentation: the DataModule's :class:`~vipr.data.augmentation.WindowAugmentation`.
         augment: random crops and colour jitter (as in training) instead of centre crops.

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import torch
 
-from vipr.errors import ConfigError
-from vipr.geometry import orientation_error_deg, position_error, relative_pose
-from vipr.io import atomic_write_json, atomic_write_text
+from vipr.core.errors import ConfigError
+from vipr.core.geometry import orientation_error_deg, position_error, relative_pose
+from vipr.core.files import atomic_write_json, atomic_write_text
 
 # Table 1's columns, in order; other methods follow them.
 TABLE_METHODS = ("posenet", "apr", "apr_lstm", "vipr")
@@ -220,7 +220,7 @@ def export_tum(runs: list[MethodRun], truth: dict, folder: Path) -> list[Path]:
 def _save(figure, path: Path) -> None:
     import io
 
-    from vipr.io import atomic_write_bytes
+    from vipr.core.files import atomic_write_bytes
 
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=110, bbox_inches="tight")

@@ -1,0 +1,88 @@
+"""Torch weight files: read safely, load into a network with every key and shape checked.
+
+Every weight file vipr opens (stage checkpoints, ImageNet GoogLeNet, FlowNet2-S, RAFT) goes
+through :func:`read_weights`: ``torch.load(weights_only=True)``, so only tensors and plain
+containers come back and a pickled payload is refused before anything in it runs. Every network
+that takes weights from a file takes them through :func:`load_state_dict_checked`, which names
+the missing, unexpected and mis-shaped keys instead of loading half a network.
+"""
+
+from __future__ import annotations
+
+import pickle
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from vipr.core.errors import ConfigError
+
+# How many offending keys an error message lists.
+SHOWN_KEYS = 4
+
+
+class UnreadableWeights(ConfigError):
+    """A file that exists but does not load (cut short, garbled): not a refused pickle."""
+
+
+def read_weights(path: str | Path, *, key: str, expected: str = "a weights-only torch file",
+                 map_location: Any = "cpu") -> Any:
+    """``torch.load(path, weights_only=True)`` with one-line errors that name ``key`` and the file.
+
+    Args:
+        path: the file.
+        key: the config key or option the path came from, e.g. ``ckpt_path``, ``model.pretrained_backbone``.
+        expected: what the file should be, for the messages.
+
+    Raises:
+        ConfigError: no such file, or a pickle that needs code (refused, nothing in it runs).
+        UnreadableWeights: the file is truncated or not a torch file.
+    """
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise ConfigError(f"{key} {path}: no such file (expected {expected})")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as error:
+        first_line = (str(error).strip().splitlines() or ["unpickling refused"])[0]
+        raise ConfigError(f"{key} {path}: refused, not a weights-only torch file ({first_line})") from None
+    except (RuntimeError, EOFError, OSError, ValueError) as error:
+        raise UnreadableWeights(f"{key} {path}: not a readable torch file ({type(error).__name__}: {error})") from None
+
+
+def state_dict_of(content: Any, *, key: str, path: str | Path, expected: str) -> dict[str, torch.Tensor]:
+    """The state dict in a loaded weight file: the file itself, or its ``state_dict`` entry (Lightning,
+    flownet2-pytorch); a ``module.`` prefix on every key (``nn.DataParallel``) is removed."""
+    state = content.get("state_dict", content) if isinstance(content, Mapping) else content
+    if not isinstance(state, Mapping) or not all(isinstance(value, torch.Tensor) for value in state.values()):
+        raise ConfigError(f"{key} {path}: holds no state dict (a mapping of names to tensors); expected {expected}")
+    if state and all(name.startswith("module.") for name in state):
+        state = {name.removeprefix("module."): value for name, value in state.items()}
+    return dict(state)
+
+
+def _listing(items: list[str]) -> str:
+    more = f", … ({len(items) - SHOWN_KEYS} more)" if len(items) > SHOWN_KEYS else ""
+    return ", ".join(items[:SHOWN_KEYS]) + more
+
+
+def load_state_dict_checked(network: nn.Module, state: Mapping[str, torch.Tensor], *, key: str, path: str | Path,
+                            expected: str) -> None:
+    """``network.load_state_dict(state, strict=True)`` after checking keys and shapes.
+
+    Raises:
+        ConfigError: naming the missing keys, unexpected keys and wrong shapes (a few of each).
+    """
+    wanted = network.state_dict()
+    missing = sorted(set(wanted) - set(state))
+    unexpected = sorted(set(state) - set(wanted))
+    wrong_shape = sorted(f"{name} {tuple(state[name].shape)} instead of {tuple(wanted[name].shape)}"
+                         for name in wanted.keys() & state.keys() if state[name].shape != wanted[name].shape)
+    if missing or unexpected or wrong_shape:
+        problems = "; ".join(f"{label} {len(items)}: {_listing(items)}"
+                             for label, items in (("missing keys", missing), ("unexpected keys", unexpected),
+                                                  ("wrong shapes", wrong_shape)) if items)
+        raise ConfigError(f"{key} {path}: does not fit {type(network).__name__} ({problems}); expected {expected}")
+    network.load_state_dict(state, strict=True)
