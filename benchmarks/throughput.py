@@ -96,10 +96,11 @@ def apr_pipeline(root: Path, device: str, batches: int, num_workers: int) -> dic
     import tempfile
 
     from vipr.data.datamodule import PoseDataModule
+    from vipr.data.settings import DatasetSettings
 
     with tempfile.TemporaryDirectory() as cache_dir:
-        datamodule = PoseDataModule(root=str(root), short_side=72, crop=64, batch_size=16, num_workers=num_workers,
-                                    cache_dir=cache_dir)
+        dataset = DatasetSettings(root=str(root), short_side=72, crop=64, num_workers=num_workers, cache_dir=cache_dir)
+        datamodule = PoseDataModule(dataset, batch_size=16, image_frames=[0, 1, 2])
         datamodule.setup("fit")
         model = APRModule().to(device).train()
         optimizer = model.configure_optimizers()
@@ -155,11 +156,13 @@ def rpr_cache_epochs(root: Path) -> dict:
     import tempfile
 
     from vipr.data.datamodule import PoseDataModule
+    from vipr.data.settings import DatasetSettings
     from vipr.flow.settings import FlowSettings
 
     with tempfile.TemporaryDirectory() as cache_dir:
-        datamodule = PoseDataModule(root=str(root), image_frames=[], short_side=None, crop=64, batch_size=32,
-                                    num_workers=2, cache_dir=cache_dir, flow=FlowSettings(backend="dis"))
+        dataset = DatasetSettings(root=str(root), short_side=None, crop=64, num_workers=2, cache_dir=cache_dir,
+                                  flow=FlowSettings(backend="dis"))
+        datamodule = PoseDataModule(dataset, batch_size=32, image_frames=[], zones=True)
         start = time.perf_counter()
         datamodule.setup("fit")
         setup_seconds = time.perf_counter() - start

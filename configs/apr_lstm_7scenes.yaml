@@ -1,6 +1,5 @@
-# APR+LSTM baseline with the paper's settings, for a GPU: 224² crops, α₁ = 1, β₁ = 30.
-# 7-Scenes (the released layout, e.g. data/7scenes/chess/seq-01/...); pick scenes with --data.scenes '[chess]'.
-# ImageNet weights: --model.pretrained_backbone /path/to/googlenet-1378be20.pth (a local file; never downloaded).
+# The APR+LSTM baseline (Table 1) with the paper's settings (224² crops, batch 32, mixed precision), for a GPU.
+dataset: datasets/7scenes.yaml
 trainer:
   default_root_dir: runs/7scenes/apr_lstm
   max_epochs: 300
@@ -16,10 +15,4 @@ model:
 data:
   class_path: vipr.data.datamodule.PoseDataModule
   init_args:
-    root: data/7scenes
-    format: 7scenes
-    scenes: [chess]
-    short_side: 256
-    crop: 224
     batch_size: 32
-    num_workers: 8

@@ -1,6 +1,5 @@
-# APR+LSTM baseline with the paper's settings, for a GPU: 224² crops, α₁ = 1, β₁ = 30.
-# Industry scenario #3 (paper §4.1): here the synthetic preset (`vipr synth --preset industry3 --out data/industry3`); point --data.root at your own recording (--data.format csv for the Industry CSV layout).
-# ImageNet weights: --model.pretrained_backbone /path/to/googlenet-1378be20.pth (a local file; never downloaded).
+# The APR+LSTM baseline (Table 1) with the paper's settings (224² crops, batch 32, mixed precision), for a GPU.
+dataset: datasets/industry3.yaml
 trainer:
   default_root_dir: runs/industry3/apr_lstm
   max_epochs: 300
@@ -16,9 +15,4 @@ model:
 data:
   class_path: vipr.data.datamodule.PoseDataModule
   init_args:
-    root: data/industry3
-    format: 7scenes
-    short_side: 256
-    crop: 224
     batch_size: 32
-    num_workers: 8

@@ -1,8 +1,7 @@
-# APR (paper §3.1) on the quickstart data (`vipr synth --preset quickstart --out data/quickstart`),
-# on a CPU in minutes: small crops, few epochs. Run: vipr fit --config configs/apr_quickstart.yaml
+# APR (paper §3.1) on the quickstart data, on a CPU in minutes: vipr fit --config configs/apr_quickstart.yaml
+dataset: datasets/quickstart.yaml
 trainer:
   default_root_dir: runs/quickstart/apr
-  accelerator: cpu
   max_epochs: 10
   # Validation (and the batch-norm re-estimate before it) every second epoch, to save CPU time.
   check_val_every_n_epoch: 2
@@ -10,15 +9,10 @@ model:
   class_path: vipr.stages.apr.APRModule
   init_args:
     learning_rate: 3.0e-4
-    # β₁ = 3, not the paper's 30: on this short CPU schedule (about 370 steps) β₁ = 30 let the
-    # orientation term dominate and the position stayed near the mean (training error 3.6 m
-    # after 150 steps with β₁ = 30 at lr 1e-3, 2.4 m with β₁ = 3 at lr 3e-4).
+    # β₁ = 3, not the paper's 30: on a schedule of a few hundred steps β₁ = 30 lets the
+    # orientation term dominate and the position stays near the mean (README, "Training a stage").
     beta: 3.0
 data:
   class_path: vipr.data.datamodule.PoseDataModule
   init_args:
-    root: data/quickstart
-    short_side: 72
-    crop: 64
     batch_size: 16
-    num_workers: 2

@@ -1,5 +1,5 @@
-# E2E variant (paper §6) with scenario #3 settings: 224² crops as apr_industry3.yaml, FlowNet2-S
-# as rpr_industry3.yaml (--data.init_args.flow.weights /path/to/FlowNet2-S_checkpoint.pth.tar).
+# The end-to-end ViPR variant (paper §6) on Industry scenario #3, fine-tuned from the stage runs.
+dataset: datasets/industry3.yaml
 trainer:
   default_root_dir: runs/industry3/e2e
   max_epochs: 50
@@ -14,14 +14,4 @@ model:
 data:
   class_path: vipr.data.datamodule.PoseDataModule
   init_args:
-    root: data/industry3
-    format: 7scenes
-    short_side: 256
-    crop: 224
     batch_size: 32
-    num_workers: 8
-    flow:
-      backend: flownet2s
-      weights: FlowNet2-S_checkpoint.pth.tar
-      short_side: 256
-      crop: 224

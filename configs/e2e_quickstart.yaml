@@ -1,10 +1,7 @@
-# E2E variant (paper §6, "Influence of RPR") on the quickstart data: the APR encoder output and
-# the RPR LSTM output concatenated, initialised from the two stage checkpoints and fine-tuned
-# end to end. The data section prepares frames as both stages did (images as
-# apr_quickstart.yaml, flow as rpr_quickstart.yaml; a mismatch is refused).
+# The end-to-end ViPR variant (paper §6) on the quickstart data, fine-tuned from runs/quickstart/apr and rpr.
+dataset: datasets/quickstart.yaml
 trainer:
   default_root_dir: runs/quickstart/e2e
-  accelerator: cpu
   max_epochs: 2
 model:
   class_path: vipr.stages.e2e.E2EModule
@@ -16,11 +13,4 @@ model:
 data:
   class_path: vipr.data.datamodule.PoseDataModule
   init_args:
-    root: data/quickstart
-    short_side: 72
-    crop: 64
     batch_size: 16
-    num_workers: 2
-    flow:
-      backend: dis
-      options: {preset: medium}

@@ -1,8 +1,8 @@
 # RPR (paper §3.2) on the quickstart data, on a CPU in minutes. The first epoch fills the flow
 # cache (OpenCV DIS in the workers); later epochs read only cached zone features.
+dataset: datasets/quickstart.yaml
 trainer:
   default_root_dir: runs/quickstart/rpr
-  accelerator: cpu
   max_epochs: 15
 model:
   class_path: vipr.stages.rpr.RPRModule
@@ -11,12 +11,4 @@ model:
 data:
   class_path: vipr.data.datamodule.PoseDataModule
   init_args:
-    root: data/quickstart
-    image_frames: []
-    short_side: null
-    crop: 64
     batch_size: 32
-    num_workers: 2
-    flow:
-      backend: dis
-      options: {preset: medium}

@@ -259,3 +259,21 @@ def write_industry_csv(
         if names is not None:
             (root / file_name).write_text("".join(f"{name}\n" for name in names))
     return root
+
+
+def pose_datamodule(root, **arguments):
+    """A PoseDataModule on ``root`` from flat keyword arguments: the dataset section's keys
+    (``short_side``, ``crop``, ``flow``, ``num_workers``, …) go to its ``dataset``, the rest to the
+    module; a ``flow`` means the module loads zone features."""
+    from dataclasses import fields
+
+    from vipr.data.datamodule import PoseDataModule
+    from vipr.data.settings import DatasetSettings
+
+    names = {field.name for field in fields(DatasetSettings)}
+    dataset = {key: value for key, value in arguments.items() if key in names}
+    module = {key: value for key, value in arguments.items() if key not in names}
+    module.setdefault("zones", dataset.get("flow") is not None)
+    if dataset.get("flow") is None:
+        dataset.pop("flow", None)
+    return PoseDataModule(DatasetSettings(root=str(root), **dataset), **module)

@@ -23,19 +23,18 @@ def recording_put(self, key, *args, **kwargs):
 
 FlowCache.put = recording_put
 
-try:
-    import vipr.stages.pe as pe
-except ImportError:  # a checkout without the PE stage
-    pe = None
-if pe is not None:
-    _compute = pe.compute_window_predictions
+import vipr.data.stage_inputs as stage_inputs  # noqa: E402
 
-    def recording_compute(*args, **kwargs):
-        with open(os.path.join(os.environ["PROBE_DIR"], f"pe-inputs-{os.getpid()}.txt"), "a") as file:
-            file.write(kwargs.get("description", "") + "\n")
-        return _compute(*args, **kwargs)
+_compute = stage_inputs.compute_window_predictions
 
-    pe.compute_window_predictions = recording_compute
+
+def recording_compute(*args, **kwargs):
+    with open(os.path.join(os.environ["PROBE_DIR"], f"pe-inputs-{os.getpid()}.txt"), "a") as file:
+        file.write(kwargs.get("description", "") + "\n")
+    return _compute(*args, **kwargs)
+
+
+stage_inputs.compute_window_predictions = recording_compute
 
 if __name__ == "__main__":
     sys.exit(main())

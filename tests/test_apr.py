@@ -4,7 +4,7 @@ import json
 
 import pytest
 import torch
-from datasets import known_poses, write_seven_scenes
+from datasets import known_poses, write_seven_scenes, pose_datamodule
 from torchvision.models import googlenet
 
 from vipr.orchestration.cli import main
@@ -55,7 +55,7 @@ def test_pretrained_googlenet_loads_from_a_local_file(tmp_path):
     state = reference.state_dict()
     state["inception3a.branch1.conv.weight"] = torch.zeros(1, 1, 1, 1)
     torch.save(state, tmp_path / "wrong.pth")
-    with pytest.raises(ConfigError, match=r"wrong\.pth.*wrong shape: inception3a\.branch1\.conv\.weight"):
+    with pytest.raises(ConfigError, match=r"wrong\.pth.*wrong shapes 1: inception3a\.branch1\.conv\.weight"):
         AbsolutePoseNet(frames=1, head_width=8, pretrained_backbone=str(tmp_path / "wrong.pth"))
     with pytest.raises(ConfigError, match="no such file"):
         AbsolutePoseNet(frames=1, head_width=8, pretrained_backbone=str(tmp_path / "absent.pth"))
@@ -93,7 +93,7 @@ def test_augmentation_same_on_frames_different_across_samples():
 
 
 def test_datamodule_batches_and_statistics(tiny_scenes):
-    datamodule = PoseDataModule(root=str(tiny_scenes), short_side=48, crop=32, batch_size=4, num_workers=0)
+    datamodule = pose_datamodule(str(tiny_scenes), short_side=48, crop=32, batch_size=4, num_workers=0)
     datamodule.setup("fit")
     assert datamodule.statistics is not None
     assert list((tiny_scenes / ".vipr-cache").glob("statistics-*.json"))  # kept beside the data
@@ -109,15 +109,15 @@ def test_datamodule_batches_and_statistics(tiny_scenes):
 
 def test_datamodule_rejects_bad_settings(tmp_path):
     with pytest.raises(ConfigError, match="short_side"):
-        PoseDataModule(root=str(tmp_path), short_side=32, crop=64)
+        pose_datamodule(str(tmp_path), short_side=32, crop=64)
     with pytest.raises(ConfigError, match="image_frames"):
-        PoseDataModule(root=str(tmp_path), image_frames=[0, 4])
+        pose_datamodule(str(tmp_path), image_frames=[0, 4])
 
 
 def test_fit_then_test_writes_the_stage_artifacts(tiny_scenes, tmp_path):
     run = tmp_path / "run"
     args = ["--config", str(CONFIGS / "apr_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
-            "--data.root", str(tiny_scenes), "--data.short_side", "48", "--data.crop", "32",
+            "--dataset.root", str(tiny_scenes), "--dataset.short_side", "48", "--dataset.crop", "32",
             "--model.head_width", "64", "--trainer.default_root_dir", str(run)]
     assert main(["fit", *args]) == 0
     checkpoint = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)
@@ -136,7 +136,7 @@ def test_fit_then_test_writes_the_stage_artifacts(tiny_scenes, tmp_path):
 def test_apr_learns_a_small_batch(synthetic_root):
     """A few optimiser steps on one batch of synthetic frames cut the loss: the wiring can learn."""
     torch.manual_seed(0)
-    datamodule = PoseDataModule(root=str(synthetic_root), short_side=48, crop=48, batch_size=8, num_workers=0,
+    datamodule = pose_datamodule(str(synthetic_root), short_side=48, crop=48, batch_size=8, num_workers=0,
                                 augment=False)
     datamodule.setup("fit")
     model = APRModule(head_width=64, dropout=0.0, learning_rate=1e-3)
@@ -158,7 +158,7 @@ def test_batchnorm_recalibration_matches_batch_statistics(synthetic_root):
     """After recalibration, eval mode reproduces what batch statistics give on the same batch."""
     from types import SimpleNamespace
 
-    datamodule = PoseDataModule(root=str(synthetic_root), short_side=48, crop=48, batch_size=128, num_workers=0,
+    datamodule = pose_datamodule(str(synthetic_root), short_side=48, crop=48, batch_size=128, num_workers=0,
                                 augment=False)
     datamodule.setup("fit")
     model = APRModule(head_width=32, dropout=0.0, batchnorm_batches=1)

@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from vipr.orchestration import cli
+from vipr.orchestration.commands import STREAMING_PREDICT, TOOLS, tool_parser
 
 TESTS = Path(__file__).parent
 
@@ -33,13 +34,43 @@ def write_configs(tmp_path):
 def test_help_lists_every_command(capsys):
     assert cli.main(["--help"]) == 0
     out = capsys.readouterr().out
-    for name in [*cli.LIGHTNING_COMMANDS, *cli.EXTRA_COMMANDS]:
+    for name in [*cli.LIGHTNING_COMMANDS, *cli.TOOLS]:
         assert f"  {name} " in out
 
 
-def test_every_extra_command_resolves():
-    for command in cli.EXTRA_COMMANDS.values():
-        assert callable(command.function())
+def help_of(args: list[str], capsys) -> str:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main([*args, "--help"])
+    assert exit_info.value.code == 0
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", [*TOOLS, "predict"])
+def test_every_tool_help_exits_0_and_lists_every_option(name, capsys):
+    if name == "cache-flow":
+        text = help_of([name], capsys)
+        assert "vipr cache-flow --config CONFIG" in text and "--trainer.max_epochs" in text
+        return
+    out = help_of([name], capsys)
+    parser = tool_parser(name, STREAMING_PREDICT if name == "predict" else TOOLS[name])
+    options = {option for action in parser._actions for option in action.option_strings if option.startswith("--")}
+    assert options and all(option in out for option in options), sorted(option for option in options if option not in out)
+    assert f"usage: vipr {name}" in out
+
+
+def test_lightning_help_shows_the_dataset_optimizer_and_scheduler(capsys):
+    out = help_of(["fit", "--config", str(TESTS.parent / "configs" / "apr_quickstart.yaml")], capsys)
+    for option in ("--dataset.root", "--dataset.flow.backend", "--checkpoint.interval_minutes", "--nonfinite.action"):
+        assert option in out
+    with pytest.raises(SystemExit):
+        cli.main(["fit", "--model.help", "vipr.stages.apr.APRModule"])
+    model_help = capsys.readouterr().out
+    assert "--model.optimizer OPTIMIZER" in model_help and "--model.lr_scheduler LR_SCHEDULER" in model_help
+    with pytest.raises(SystemExit):
+        cli.main(["fit", "--config", str(TESTS.parent / "configs" / "apr_quickstart.yaml"), "--print_config"])
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["model"]["init_args"]["optimizer"]["class_path"] == "torch.optim.Adam"
+    assert "lr_scheduler" in printed["model"]["init_args"] and printed["dataset"]["root"] == "data/quickstart"
 
 
 def test_unknown_command(capsys):

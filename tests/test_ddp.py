@@ -23,8 +23,9 @@ import pytest
 import torch
 
 from vipr.orchestration.cli import main
-from vipr.data.datamodule import PoseDataModule
 from vipr.flow.settings import FlowSettings
+
+from datasets import pose_datamodule
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 PROBE = Path(__file__).with_name("ddp_probe.py")
@@ -33,13 +34,13 @@ DDP = ["--trainer.strategy", "ddp", "--trainer.devices", "2"]
 
 def rpr_args(root: Path, cache: Path, run: Path) -> list[str]:
     return ["--config", str(CONFIGS / "rpr_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
-            "--data.root", str(root), "--data.cache_dir", str(cache), "--trainer.default_root_dir", str(run),
+            "--dataset.root", str(root), "--dataset.cache_dir", str(cache), "--trainer.default_root_dir", str(run),
             "--trainer.limit_train_batches", "null", "--trainer.limit_val_batches", "null",
             "--trainer.limit_test_batches", "null", "--trainer.max_epochs", "2", "--trainer.log_every_n_steps", "1",
             "--data.init_args.augment", "false",
             # Validation on the test split: 37 windows, so DistributedSampler pads the second
             # rank's share with a repeated window, which the medians must not count twice.
-            "--data.init_args.validation", "test"]
+            "--dataset.validation", "test"]
 
 
 def run_ddp(command: str, args: list[str], probe_dir: Path) -> None:
@@ -67,7 +68,7 @@ def written_keys(probe_dir: Path) -> list[str]:
 @pytest.fixture(scope="module")
 def rpr_runs(synthetic_root, tmp_path_factory) -> dict:
     """The RPR trained in one process and in two (DDP), from separate flow caches."""
-    data = PoseDataModule(root=str(synthetic_root), image_frames=[], short_side=None, crop=64, validation="test",
+    data = pose_datamodule(str(synthetic_root), image_frames=[], short_side=None, crop=64, validation="test",
                           flow=FlowSettings(backend="dis"))
     data.setup("fit")
     windows = len(data.windows("train"))
@@ -104,23 +105,23 @@ def test_pe_ddp_matches_one_process_and_computes_its_inputs_once(synthetic_root,
     """The PE's APR/RPR predictions are computed once (rank 0), then read by both ranks."""
     apr = tmp_path / "apr"
     assert main(["fit", "--config", str(CONFIGS / "apr_quickstart.yaml"), "--config",
-                 str(CONFIGS / "overlays" / "debug.yaml"), "--data.root", str(synthetic_root), "--data.cache_dir",
+                 str(CONFIGS / "overlays" / "debug.yaml"), "--dataset.root", str(synthetic_root), "--dataset.cache_dir",
                  str(tmp_path / "cache"), "--trainer.default_root_dir", str(apr), "--trainer.limit_train_batches", "1",
                  "--trainer.limit_val_batches", "0"]) == 0
-    data = PoseDataModule(root=str(synthetic_root), image_frames=[])
+    data = pose_datamodule(str(synthetic_root), image_frames=[])
     data.setup("fit")
     windows = len(data.windows("train"))
     assert windows % 2 == 0
 
     def pe_args(name: str) -> list[str]:
         return ["--config", str(CONFIGS / "pe_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
-                "--data.root", str(synthetic_root), "--data.cache_dir", str(tmp_path / f"cache-{name}"),
+                "--dataset.root", str(synthetic_root), "--dataset.cache_dir", str(tmp_path / f"cache-{name}"),
                 "--trainer.default_root_dir", str(tmp_path / name), "--trainer.limit_train_batches", "null",
                 "--trainer.limit_val_batches", "null", "--trainer.max_epochs", "2", "--trainer.log_every_n_steps", "1",
-                "--model.init_args.apr_checkpoint", str(apr / "checkpoints" / "last.ckpt"),
-                "--model.init_args.rpr_checkpoint", str(rpr_runs["single"] / "checkpoints" / "last.ckpt"),
+                "--data.init_args.apr_checkpoint", str(apr / "checkpoints" / "last.ckpt"),
+                "--data.init_args.rpr_checkpoint", str(rpr_runs["single"] / "checkpoints" / "last.ckpt"),
                 # Random input noise would differ between one process and two.
-                "--model.init_args.remedy", "none"]
+                "--data.init_args.remedy", "none"]
 
     assert main(["fit", *pe_args("single"), "--data.batch_size", str(windows)]) == 0
     (tmp_path / "ddp").mkdir()

@@ -15,7 +15,7 @@ from vipr.inference.export import MANIFEST, NAMES, example_inputs, load_programs
 def test_exported_programs_match_the_eager_stages(datamodule, stages, tmp_path):
     paths = write_stage_checkpoints(tmp_path / "checkpoints", datamodule, stages)
     out = tmp_path / "exported"
-    assert main(["export", "--pe-checkpoint", str(paths["pe"]), "--out", str(out)]) == 0
+    assert main(["export", "--pe_checkpoint", str(paths["pe"]), "--out", str(out)]) == 0
     manifest = json.loads((out / MANIFEST).read_text())
     assert manifest["preprocessing"]["crop"] == CROP and manifest["preprocessing"]["flow"]["backend"] == "dis"
     assert manifest["latency_frames"] == 2 and set(manifest["programs"]) == set(NAMES)

@@ -9,11 +9,42 @@ import numpy as np
 import pytest
 import torch
 
+from vipr.baselines import ekf, fusion, noise as noise_model
+from vipr.baselines.fusion import fuse_runs
+from vipr.baselines.noise import NoiseModel
+from vipr.core import geometry
+from vipr.core.geometry import orientation_error_deg
 from vipr.orchestration import cli
-from vipr.baselines.fusion import (NoiseModel, fuse_predictions, fuse_runs, fuse_sequence, matrices_to_quaternions,
-                         noise_from_residuals, quaternions_to_matrices, read_noise, so3_exp, so3_log)
-from vipr.core.geometry import orientation_error_deg, quaternion_to_matrix, relative_pose
-from vipr.runs.report import build_report, find_runs
+from vipr.runs.artifacts import find_runs
+from vipr.runs.report import build_report
+
+
+# The filter and the noise model are torch (float64); these tests build their trajectories in numpy.
+def so3_exp(v):
+    return geometry.so3_exp(torch.as_tensor(v, dtype=torch.float64)).numpy()
+
+
+def so3_log(R):
+    return geometry.so3_log(torch.as_tensor(R, dtype=torch.float64)).numpy()
+
+
+def matrices_to_quaternions(R):
+    return geometry.matrix_to_quaternion(torch.as_tensor(R, dtype=torch.float64)).numpy()
+
+
+def fuse_sequence(*args, **kwargs):
+    return tuple(value.numpy() for value in ekf.fuse_sequence(*args, **kwargs))
+
+
+def noise_from_residuals(absolute, relative):
+    tensors = lambda runs: [tuple(torch.as_tensor(v, dtype=torch.float64) for v in run) for run in runs]  # noqa: E731
+    return noise_model.noise_from_residuals(tensors(absolute), tensors(relative))
+
+
+def fuse_predictions(apr, rpr, noise):
+    tensors = lambda rows: {s: {f: torch.as_tensor(v, dtype=torch.float64) for f, v in r.items()} for s, r in rows.items()}  # noqa: E731
+    return {name: (frames, p.numpy(), q.numpy())
+            for name, (frames, p, q) in fusion.fuse_predictions(tensors(apr), tensors(rpr), noise).items()}
 
 from datasets import pose_matrix, rotation, write_seven_scenes
 
@@ -210,14 +241,14 @@ def write_runs(tmp_path, count=24):
         errors = np.linalg.norm(p_abs[1:count - 2] - positions[1:count - 2], axis=1)
         (folder / "metrics.json").write_text(json.dumps({
             "method": run, "split": "test", "position_median_m": float(np.median(errors)),
-            "orientation_median_deg": 1.0, "sequences": {}, "displacement_median_m": 0.0, "rotation_median_deg": 0.0}))
+            "orientation_median_deg": 1.0, "sequences": {}, "displacement_median_m": 0.0, "rotation_median_deg": 0.0,
+            "dataset": {"root": str(tmp_path / "data"), "format": "7scenes", "scenes": None}}))
     return positions
 
 
 def test_fuse_runs_writes_artifacts_that_the_report_reads(tmp_path):
     positions = write_runs(tmp_path)
-    metrics = fuse_runs(tmp_path / "apr", tmp_path / "rpr", tmp_path / "fusion_ekf", noise=NOISE,
-                        data=str(tmp_path / "data"), format="7scenes")
+    metrics = fuse_runs(tmp_path / "apr", tmp_path / "rpr", tmp_path / "fusion_ekf", noise=NOISE)
     assert metrics["method"] == "fusion_ekf" and metrics["frames"] == 21
     assert metrics["noise"]["absolute_position_std"] == [0.5] * 3
     apr_median = json.loads((tmp_path / "apr" / "metrics.json").read_text())["position_median_m"]
@@ -226,14 +257,14 @@ def test_fuse_runs_writes_artifacts_that_the_report_reads(tmp_path):
     assert run.method == "fusion_ekf"
     assert sorted(run.predictions["scene/seq-02"]) == list(range(1, 22))
     report = build_report([tmp_path / "apr", tmp_path / "rpr", tmp_path / "fusion_ekf"], tmp_path / "report",
-                          data=str(tmp_path / "data"), format="7scenes", dataset="tiny")
+                          name="tiny")
     assert report["methods"]["fusion_ekf"]["overall"]["position_median_m"] == pytest.approx(metrics["position_median_m"])
     assert "EKF fusion" in (tmp_path / "report" / "report.md").read_text()
     # The noise model round-trips through the metrics file (--noise).
-    assert read_noise(tmp_path / "fusion_ekf" / "metrics.json") == NOISE
+    assert NoiseModel.read(tmp_path / "fusion_ekf" / "metrics.json") == NOISE
     # The fused poses in the CSV are the truth within the filter's error.
     rows = run.predictions["scene/seq-02"]
-    fused = np.array([rows[f][:3] for f in range(1, 22)])
+    fused = np.array([rows[f][:3].numpy() for f in range(1, 22)])
     assert np.median(np.linalg.norm(fused - positions[1:22], axis=1)) == pytest.approx(metrics["position_median_m"], abs=1e-4)
 
 
@@ -250,12 +281,12 @@ def test_fuse_command_errors_name_the_file_and_exit_2(tmp_path, capsys):
     assert "--lag 'soon'" in capsys.readouterr().err
     # Without --noise the noise is estimated on the validation windows: that needs the checkpoints.
     assert cli.main(["fuse", "--apr", str(tmp_path / "apr"), "--rpr", str(tmp_path / "rpr"),
-                     "--out", str(tmp_path / "out"), "--data", str(tmp_path / "data")]) == 2
+                     "--out", str(tmp_path / "out"), "--dataset.root", str(tmp_path / "data")]) == 2
     assert "no checkpoints/last.ckpt" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
     # With --noise it runs end to end.
     assert cli.main(["fuse", "--apr", str(tmp_path / "apr"), "--rpr", str(tmp_path / "rpr"), "--out",
-                     str(tmp_path / "out"), "--noise", str(tmp_path / "noise.json"), "--data", str(tmp_path / "data"),
+                     str(tmp_path / "out"), "--noise", str(tmp_path / "noise.json"), "--dataset.root", str(tmp_path / "data"),
                      "--lag", "all"]) == 0
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["method"] == "fusion_ekf_rts"
 
@@ -273,13 +304,3 @@ def test_bad_prediction_files_are_named(tmp_path, capsys):
                      str(tmp_path / "out"), "--noise", str(tmp_path / "noise.json")]) == 2
     error = capsys.readouterr().err
     assert "rpr/predictions/test.csv: columns" in error and "expected sequence,frame,dx,dy,dz,dqw" in error
-
-
-def test_quaternion_matrix_helpers_agree_with_geometry():
-    q = np.array([[0.9, 0.1, -0.3, 0.2], [-0.9, -0.1, 0.3, -0.2]])
-    R = quaternions_to_matrices(q)
-    np.testing.assert_allclose(R[0], R[1], atol=1e-12)
-    np.testing.assert_allclose(R[0], quaternion_to_matrix(torch.tensor(q[0])).numpy(), atol=1e-12)
-    dp, dq = relative_pose(torch.zeros(3, dtype=torch.float64), torch.tensor(q[0]), torch.ones(3, dtype=torch.float64),
-                           torch.tensor([1.0, 0, 0, 0], dtype=torch.float64))
-    np.testing.assert_allclose(dp.numpy(), R[0].T @ np.ones(3), atol=1e-12)

@@ -14,13 +14,16 @@ from vipr.core.errors import ConfigError
 from vipr.flow.settings import FlowSettings
 from vipr.core.geometry import quaternion_normalize
 from vipr.inference import LATENCY_FRAMES, InputSettings, StreamingViPR
-from vipr.inference.command import csv_text, is_streaming, output_format, stream_poses, tum_text
+from vipr.inference.predict import csv_text, output_format, stream_poses, tum_text
+from vipr.orchestration.commands import is_streaming_predict
 from vipr.data.images import decode_bgr, resized_rgb
 from vipr.inference.frames import folder_frames, folder_images, video_frames
-from vipr.inference.settings import data_settings, input_settings
+from vipr.inference.settings import input_settings
 from vipr.stages.apr import APRModule
 from vipr.stages.rpr import RPRModule
 from vipr.nets.pe import PoseEstimationNet, pose_estimation_inputs
+
+from datasets import pose_datamodule
 
 # Small but not trivial: APR frames resized (64×48 → 53×40) and cropped, flow frames cropped.
 SHORT_SIDE, CROP = 40, 32
@@ -50,7 +53,7 @@ def one_torch_thread():
 
 @pytest.fixture(scope="module")
 def datamodule(synthetic_root, tmp_path_factory) -> PoseDataModule:
-    module = PoseDataModule(root=str(synthetic_root), image_frames=[0, 1, 2], short_side=SHORT_SIDE, crop=CROP,
+    module = pose_datamodule(str(synthetic_root), image_frames=[0, 1, 2], short_side=SHORT_SIDE, crop=CROP,
                             batch_size=8, num_workers=0, validation="none", flow=FLOW,
                             cache_dir=str(tmp_path_factory.mktemp("cache")))
     module.setup("test")
@@ -168,50 +171,49 @@ def test_video_gives_the_folder_poses_of_its_frames(vipr, synthetic_root, tmp_pa
             torch.testing.assert_close(video_pose.position, image_pose.position)
 
 
-def test_settings_from_the_checkpoint_or_the_run_config(tmp_path):
-    run = tmp_path / "runs" / "rpr"
-    (run / "checkpoints").mkdir(parents=True)
+def test_settings_come_from_the_checkpoints_and_an_old_one_is_named(tmp_path):
     rpr = RPRModule()
     checkpoint = {"state_dict": rpr.state_dict(), "hyper_parameters": dict(rpr.hparams), "vipr_stage": "rpr"}
-    torch.save(checkpoint, run / "checkpoints" / "last.ckpt")
-    with pytest.raises(ConfigError, match=r"rpr_checkpoint .*last\.ckpt: .*config\.yaml"):
-        data_settings(run / "checkpoints" / "last.ckpt", key="rpr_checkpoint")
-    (run / "config.yaml").write_text("data:\n  class_path: vipr.data.datamodule.PoseDataModule\n  init_args:\n"
-                                     "    crop: 64\n    short_side: null\n"
-                                     "    flow: {backend: dis, options: {preset: medium}, crop: null}\n")
+    old = tmp_path / "old.ckpt"
+    torch.save(checkpoint, old)
+    torch.save({**checkpoint, "vipr_stage": "apr"}, tmp_path / "old_apr.ckpt")
+    with pytest.raises(ConfigError, match=r"apr_checkpoint .*old_apr\.ckpt: the checkpoint does not record"):
+        input_settings(tmp_path / "old_apr.ckpt", old)
+    flow = {"backend": "dis", "options": {"preset": "medium"}, "crop": None}
+    torch.save({**checkpoint, "vipr_data": {"short_side": None, "crop": 64, "flow": flow}}, tmp_path / "rpr.ckpt")
     apr = tmp_path / "apr.ckpt"
-    torch.save({**checkpoint, "PoseDataModule": {"settings": {"short_side": 72, "crop": 64, "flow": None}}}, apr)
-    settings = input_settings(apr, run / "checkpoints" / "last.ckpt")
+    torch.save({**checkpoint, "vipr_stage": "apr", "vipr_data": {"short_side": 72, "crop": 64, "flow": None}}, apr)
+    settings = input_settings(apr, tmp_path / "rpr.ckpt")
     assert (settings.short_side, settings.crop) == (72, 64)
     assert (settings.flow.backend, settings.flow.options, settings.flow.crop) == ("dis", {"preset": "medium"}, None)
 
 
-def test_predict_arguments_go_to_streaming_only_when_asked():
-    assert is_streaming(["--pe-checkpoint", "x.ckpt", "--images", "d", "--out", "p.tum"])
-    assert is_streaming(["--video=drive.avi"])
-    assert not is_streaming(["--config", "configs/apr_quickstart.yaml", "--ckpt_path", "last"])
+def test_predict_arguments_go_to_streaming_only_without_a_config():
+    assert is_streaming_predict(["--pe_checkpoint", "x.ckpt", "--images", "d", "--out", "p.tum"])
+    assert is_streaming_predict(["--video=drive.avi"]) and is_streaming_predict(["--help"])
+    assert not is_streaming_predict(["--config", "configs/apr_quickstart.yaml", "--ckpt_path", "last"])
 
 
 def test_predict_command_refuses_missing_inputs(tmp_path, capsys):
     from vipr.orchestration.cli import main
 
-    assert main(["predict", "--pe-checkpoint", str(tmp_path / "none.ckpt"), "--images", str(tmp_path / "nowhere"),
+    assert main(["predict", "--pe_checkpoint", str(tmp_path / "none.ckpt"), "--images", str(tmp_path / "nowhere"),
                  "--out", str(tmp_path / "p.tum")]) == 2
     assert "vipr: error: --images" in capsys.readouterr().err
-    assert main(["predict", "--pe-checkpoint", str(tmp_path / "none.ckpt"), "--images", str(tmp_path),
+    assert main(["predict", "--pe_checkpoint", str(tmp_path / "none.ckpt"), "--images", str(tmp_path),
                  "--out", str(tmp_path / "p.tum")]) == 2
     assert "no image files" in capsys.readouterr().err
     (tmp_path / "frame.png").write_bytes(b"")
-    assert main(["predict", "--pe-checkpoint", str(tmp_path / "none.ckpt"), "--images", str(tmp_path),
+    assert main(["predict", "--pe_checkpoint", str(tmp_path / "none.ckpt"), "--images", str(tmp_path),
                  "--out", str(tmp_path / "p.tum")]) == 2
-    assert "vipr: error: --pe-checkpoint" in capsys.readouterr().err
+    assert "vipr: error: pe_checkpoint" in capsys.readouterr().err
 
 
 def stage_checkpoint(module, stage: str, settings: dict | None = None) -> dict:
     """A stage checkpoint as ``vipr fit`` writes it (the parts :func:`load_stage` reads)."""
     checkpoint = {"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams), "vipr_stage": stage}
     if settings is not None:
-        checkpoint["PoseDataModule"] = {"settings": settings}
+        checkpoint["vipr_data"] = settings
     return checkpoint
 
 
@@ -228,9 +230,10 @@ def write_stage_checkpoints(folder, datamodule, stages) -> dict:
     torch.save(stage_checkpoint(apr, "apr", settings), paths["apr"])
     torch.save(stage_checkpoint(rpr, "rpr", {**settings, "image_frames": []}), paths["rpr"])
     torch.manual_seed(1)
-    pe = PEModule(apr_checkpoint=str(paths["apr"]), rpr_checkpoint=str(paths["rpr"]))
+    pe = PEModule()
     torch.nn.init.normal_(pe.network.head[-1].weight, std=0.1)
-    torch.save(stage_checkpoint(pe, "pe"), paths["pe"])
+    torch.save(stage_checkpoint(pe, "pe", {"apr_checkpoint": str(paths["apr"]), "rpr_checkpoint": str(paths["rpr"])}),
+               paths["pe"])
     return paths
 
 
@@ -239,7 +242,7 @@ def test_predict_command_writes_the_streaming_poses(datamodule, stages, syntheti
 
     paths = write_stage_checkpoints(tmp_path / "checkpoints", datamodule, stages)
     folder = next(synthetic_root.glob("*/seq-01"))
-    assert main(["predict", "--pe-checkpoint", str(paths["pe"]), "--images", str(folder), "--fps", "10",
+    assert main(["predict", "--pe_checkpoint", str(paths["pe"]), "--images", str(folder), "--fps", "10",
                  "--out", str(tmp_path / "poses.tum"), "--out", str(tmp_path / "poses.csv")]) == 0
     vipr = StreamingViPR.from_checkpoints(paths["pe"])
     expected = stream_poses(vipr, folder_frames(folder, fps=10.0))

@@ -22,8 +22,8 @@ def test_wandb_offline_run_with_group_and_the_run_folder_images(synthetic_root, 
     cv2.imwrite(str(run / "trajectory.png"), np.full((16, 24, 3), 200, np.uint8))
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_RUN_GROUP": "sweep-group-1"}
     done = subprocess.run([sys.executable, "-m", "vipr", "fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"),
-                           "--config", str(CONFIGS / "overlays" / "debug.yaml"), "--data.root", str(synthetic_root),
-                           "--data.cache_dir", str(tmp_path / "cache"), "--trainer.default_root_dir", str(run)],
+                           "--config", str(CONFIGS / "overlays" / "debug.yaml"), "--dataset.root", str(synthetic_root),
+                           "--dataset.cache_dir", str(tmp_path / "cache"), "--trainer.default_root_dir", str(run)],
                           env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     (offline,) = (run / "wandb").glob("offline-run-*")

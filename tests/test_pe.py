@@ -6,38 +6,50 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 
-from vipr.orchestration.cli import main
 from vipr.core.geometry import quaternion_normalize
 from vipr.data import stage_inputs as pe_inputs
-from vipr.stages.pe import PEModule
 from vipr.data.input_noise import InputNoise, calibrate
 from vipr.nets.apr import AbsolutePoseNet
 from vipr.nets.e2e import EndToEndPoseNet
 from vipr.nets.rpr import RelativePoseNet
-from vipr.orchestration.pipeline import pipeline, read_config
+from vipr.orchestration.cli import main
+from vipr.stages.pe import PEModule
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 DEBUG = CONFIGS / "overlays" / "debug.yaml"
 STAGES = ("apr", "rpr", "pe", "pe_no_remedy", "e2e")
 
 
+def write_pipeline(folder: Path, root: Path, out: Path, *, stages=STAGES, extra: dict | None = None) -> Path:
+    """A pipeline on ``root`` whose stages run the quickstart configs with the debug overlay."""
+    arguments = {stage: [] for stage in stages}
+    arguments["pe"] = arguments.get("pe", []) + ["--trainer.max_epochs", "3"]
+    if "pe_no_remedy" in stages:
+        arguments["pe_no_remedy"] += ["--data.init_args.remedy", "none"]
+    for stage, more in (extra or {}).items():
+        arguments[stage] += more
+    plan = {stage: {"configs": [str(CONFIGS / (stage.split("_no_")[0] + "_quickstart.yaml")), str(DEBUG)],
+                    "arguments": arguments[stage]} for stage in stages}
+    plan["fusion_ekf"] = True
+    (folder / "stages.yaml").write_text(yaml.safe_dump(plan))
+    config = folder / "tiny.yaml"
+    # The quickstart dataset section on the tiny data, with a longer held-out tail than the default,
+    # so that the fusion's noise estimate has windows.
+    dataset = {**yaml.safe_load((CONFIGS / "datasets" / "quickstart.yaml").read_text()), "root": str(root),
+               "num_workers": 0, "holdout_fraction": 0.2}
+    config.write_text(yaml.safe_dump({"name": "tiny", "out": str(out), "dataset": dataset, "stages": "stages.yaml"}))
+    return config
+
+
 @pytest.fixture(scope="module")
 def pipeline_run(synthetic_root, tmp_path_factory):
     """The quickstart pipeline on the tiny data, every stage with the debug overlay."""
-    out = tmp_path_factory.mktemp("pipeline") / "runs"
-    config = out.parent / "tiny.yaml"
-    stages = "\n".join(f"  {stage}: [{CONFIGS / (stage.split('_no_')[0] + '_quickstart.yaml')}, {DEBUG}]"
-                       for stage in STAGES) + "\n  fusion_ekf: []"
-    # A longer held-out tail than the default, so that the fusion's noise estimate has windows.
-    holdout = "--data.init_args.holdout_fraction, '0.2'"
-    arguments = {stage: holdout for stage in STAGES}
-    arguments["pe"] += ", --trainer.max_epochs, '3'"
-    arguments["pe_no_remedy"] += ", --model.init_args.remedy, none"
-    arguments = "\n".join(f"  {stage}: [{values}]" for stage, values in arguments.items())
-    config.write_text(f"name: tiny\nout: {out}\ndata: {{root: {synthetic_root}}}\nstages:\n{stages}\n"
-                      f"arguments:\n{arguments}\n")
-    pipeline(str(config))
+    folder = tmp_path_factory.mktemp("pipeline")
+    out = folder / "runs"
+    config = write_pipeline(folder, synthetic_root, out)
+    assert main(["pipeline", "--config", str(config)]) == 0
     return config, out
 
 
@@ -85,7 +97,7 @@ def test_rerun_skips_finished_stages_and_resumes_an_interrupted_one(pipeline_run
     real = pe_inputs.compute_window_predictions
     monkeypatch.setattr(pe_inputs, "compute_window_predictions",
                         lambda *args, **kwargs: fitted.append(1) or real(*args, **kwargs))
-    pipeline(str(config))
+    assert main(["pipeline", "--config", str(config)]) == 0
     printed = capsys.readouterr().out
     assert "apr: finished earlier, skipped" in printed and "rpr: finished earlier, skipped" in printed
     assert "pe: resumed and tested" in printed
@@ -109,11 +121,11 @@ def test_report_on_a_folder_without_runs_is_a_clear_error(tmp_path, capsys):
 
 def test_pe_fit_without_stage_runs_names_the_missing_checkpoint_and_the_command(synthetic_root, tmp_path, capsys):
     status = main(["fit", "--config", str(CONFIGS / "pe_quickstart.yaml"), "--config", str(DEBUG),
-                   "--data.init_args.root", str(synthetic_root), "--trainer.default_root_dir", str(tmp_path),
-                   "--model.init_args.apr_checkpoint", str(tmp_path / "nowhere" / "apr" / "checkpoints" / "last.ckpt")])
+                   "--dataset.root", str(synthetic_root), "--trainer.default_root_dir", str(tmp_path),
+                   "--data.init_args.apr_checkpoint", str(tmp_path / "nowhere" / "apr" / "checkpoints" / "last.ckpt")])
     error = capsys.readouterr().err
     assert status == 2
-    assert "model.apr_checkpoint" in error and "no such file" in error
+    assert "data.apr_checkpoint" in error and "no such file" in error
     assert "vipr fit --config configs/apr_nowhere.yaml" in error
 
 
@@ -121,8 +133,8 @@ def test_pe_refuses_another_stages_checkpoint(pipeline_run, synthetic_root, tmp_
     _, out = pipeline_run
     rpr = out / "rpr" / "checkpoints" / "last.ckpt"
     status = main(["fit", "--config", str(CONFIGS / "pe_quickstart.yaml"), "--config", str(DEBUG),
-                   "--data.init_args.root", str(synthetic_root), "--trainer.default_root_dir", str(tmp_path),
-                   "--model.init_args.apr_checkpoint", str(rpr), "--model.init_args.rpr_checkpoint", str(rpr)])
+                   "--dataset.root", str(synthetic_root), "--trainer.default_root_dir", str(tmp_path),
+                   "--data.init_args.apr_checkpoint", str(rpr), "--data.init_args.rpr_checkpoint", str(rpr)])
     assert status == 2
     assert "a checkpoint of the rpr stage, expected one of the apr stage" in capsys.readouterr().err
 
@@ -140,7 +152,7 @@ def test_pe_inputs_cache_holds_no_pickle_and_detects_damage(pipeline_run, synthe
 
 
 def test_residual_pe_starts_as_the_apr():
-    module = PEModule(apr_checkpoint="a", rpr_checkpoint="b")
+    module = PEModule()
     p, q = torch.randn(5, 3, 3), quaternion_normalize(torch.randn(5, 3, 4))
     dp, dq = torch.randn(5, 3, 3) * 0.1, quaternion_normalize(torch.randn(5, 3, 4))
     p_t, q_t = module.estimate(p, q, dp, dq)
@@ -180,14 +192,17 @@ def test_e2e_starts_as_the_apr():
             torch.testing.assert_close(actual, expected)
 
 
-def test_pipeline_config_errors_name_the_key(tmp_path):
+def test_pipeline_config_errors_name_the_key(tmp_path, capsys):
     config = tmp_path / "bad.yaml"
-    config.write_text("out: x\nstages: {apr: [configs/apr_quickstart.yaml]}\n")
-    with pytest.raises(Exception, match="data.root"):
-        read_config(config)
-    config.write_text("data: {root: x}\nstages: {pe: [nowhere.yaml]}\n")
-    with pytest.raises(Exception, match="stages.pe: nowhere.yaml: no such file"):
-        read_config(config)
-    config.write_text("data: {root: x}\nstagez: {}\n")
-    with pytest.raises(Exception, match="unknown key"):
-        read_config(config)
+    config.write_text(yaml.safe_dump({"out": "x", "stages": {"apr": {"configs": [str(CONFIGS / "apr_quickstart.yaml")]}}}))
+    assert main(["pipeline", "--config", str(config)]) == 2
+    assert "dataset.root is not set" in capsys.readouterr().err
+    config.write_text(yaml.safe_dump({"dataset": {"root": "x"}, "stages": {"pe": {"configs": ["nowhere.yaml"]}}}))
+    assert main(["pipeline", "--config", str(config)]) == 2
+    assert "nowhere.yaml" in capsys.readouterr().err
+    config.write_text(yaml.safe_dump({"dataset": {"root": "x"}, "speed": "fast"}))
+    assert main(["pipeline", "--config", str(config)]) == 2
+    assert "'speed' is not accepted" in capsys.readouterr().err
+    config.write_text(yaml.safe_dump({"dataset": {"root": "x"}, "stages": {"pe": {"configs": [str(CONFIGS / "pe_quickstart.yaml")]}}}))
+    assert main(["pipeline", "--config", str(config)]) == 2
+    assert "stage pe needs the stages apr and rpr" in capsys.readouterr().err

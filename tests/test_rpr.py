@@ -14,6 +14,8 @@ from vipr.data.datamodule import PoseDataModule
 from vipr.flow.settings import FlowSettings
 from vipr.stages.rpr import RPRModule, window_relative_poses
 
+from datasets import pose_datamodule
+
 CONFIGS = Path(__file__).parents[1] / "configs"
 
 
@@ -47,7 +49,7 @@ def record_image_opens(monkeypatch):
 
 
 def rpr_datamodule(root: Path, cache_dir: Path) -> PoseDataModule:
-    return PoseDataModule(root=str(root), image_frames=[], short_side=None, crop=32, batch_size=8, num_workers=0,
+    return pose_datamodule(str(root), image_frames=[], short_side=None, crop=32, batch_size=8, num_workers=0,
                           cache_dir=str(cache_dir), flow=FlowSettings(backend="dis"))
 
 
@@ -80,7 +82,7 @@ def test_second_epoch_opens_no_image(synthetic_root, tmp_path, monkeypatch):
 
 def test_fit_resume_in_a_new_folder_and_test(synthetic_root, tmp_path, monkeypatch):
     args = ["--config", str(CONFIGS / "rpr_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
-            "--data.root", str(synthetic_root), "--data.cache_dir", str(tmp_path / "cache"),
+            "--dataset.root", str(synthetic_root), "--dataset.cache_dir", str(tmp_path / "cache"),
             # Batches of 32: the first epoch covers every window, so every pair is cached (epoch 2 of
             # a resumed run sees another order than epoch 1, as an uninterrupted run does).
             "--data.batch_size", "32", "--trainer.limit_train_batches", "4"]
@@ -103,8 +105,8 @@ def test_fit_resume_in_a_new_folder_and_test(synthetic_root, tmp_path, monkeypat
 
 
 def test_cache_flow_command_fills_then_hits(synthetic_root, tmp_path, capsys):
-    args = ["cache-flow", "--config", str(CONFIGS / "rpr_quickstart.yaml"), "--data.root", str(synthetic_root),
-            "--data.cache_dir", str(tmp_path / "cache"), "--trainer.default_root_dir", str(tmp_path / "run")]
+    args = ["cache-flow", "--config", str(CONFIGS / "rpr_quickstart.yaml"), "--dataset.root", str(synthetic_root),
+            "--dataset.cache_dir", str(tmp_path / "cache"), "--trainer.default_root_dir", str(tmp_path / "run")]
     assert main(args) == 0
     assert "0 pairs already cached" in capsys.readouterr().out
     assert main(args) == 0
@@ -137,7 +139,7 @@ def test_rpr_learns_motion_from_flow(synthetic_root, tmp_path):
 def test_network_backend_fills_the_cache_in_setup(synthetic_root, tmp_path, monkeypatch):
     """FlowNet2-S (random weights: only the plumbing is under test) computes every pair in setup."""
     settings = FlowSettings(backend="flownet2s", options={"random_weights": True}, batch_size=32)
-    datamodule = PoseDataModule(root=str(synthetic_root), image_frames=[], short_side=None, crop=32, batch_size=8,
+    datamodule = pose_datamodule(str(synthetic_root), image_frames=[], short_side=None, crop=32, batch_size=8,
                                 num_workers=0, cache_dir=str(tmp_path / "cache"), flow=settings)
     datamodule.setup("fit")
     pairs = datamodule.flow_pairs(["train", "validation"])

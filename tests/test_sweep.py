@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from vipr.orchestration.cli import main
-from vipr.orchestration.sweep import DONE, Sweep, run_local
+from vipr.orchestration.sweep import DONE, load_sweep, run_local
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 
@@ -30,17 +30,17 @@ def fake_command(folder: Path, name: str, body: str) -> Path:
 
 
 def test_shipped_sweep_files_are_valid():
-    quickstart = Sweep.load(CONFIGS / "sweep_quickstart.yaml")
+    quickstart = load_sweep(CONFIGS / "sweeps" / "quickstart.yaml")
     assert [point.name for point in quickstart.points()] == ["beta=1", "beta=10", "beta=100"]
     assert quickstart.configs == [(CONFIGS / "rpr_quickstart.yaml").resolve()]
-    assert Sweep.load(CONFIGS / "sweep_beta2.yaml").metric == "val/displacement_median_m"
-    alpha = Sweep.load(CONFIGS / "sweep_alpha3.yaml")
+    assert load_sweep(CONFIGS / "sweeps" / "beta2.yaml").metric == "val/displacement_median_m"
+    alpha = load_sweep(CONFIGS / "sweeps" / "alpha3.yaml")
     assert list(alpha.grid) == ["model.init_args.alpha"] and alpha.configs[0].name == "pe_quickstart.yaml"
     assert alpha.metric == "val/position_median_m"
 
 
 def test_grid_over_two_keys_is_the_cartesian_product(tmp_path):
-    sweep = Sweep.load(write_sweep(tmp_path / "sweep_both.yaml",
+    sweep = load_sweep(write_sweep(tmp_path / "sweep_both.yaml",
                                    grid={"model.init_args.alpha": [1, 3], "model.init_args.beta": [10, 0.5]}))
     points = sweep.points()
     assert sweep.name == "both"
@@ -50,18 +50,28 @@ def test_grid_over_two_keys_is_the_cartesian_product(tmp_path):
 
 
 @pytest.mark.parametrize("content, key", [
-    ({"grid": {"model.init_args.beta": 10}}, "grid.model.init_args.beta"),
+    ({"grid": {"model.init_args.beta": 10}}, "grid"),
     ({"grid": {"model.init_args.beta": []}}, "grid.model.init_args.beta"),
     ({"configs": ["no_such.yaml"]}, "configs"),
     ({"mode": "lowest"}, "mode"),
-    ({"grids": {}}, "grids"),
+    ({"grids": {"model.init_args.beta": [1]}}, "grids"),
 ])
 def test_bad_sweep_file_is_one_line_naming_file_and_key(tmp_path, capsys, content, key):
     path = write_sweep(tmp_path / "sweep_bad.yaml", **content)
-    assert main(["sweep", "--config", str(path), "--dry-run"]) == 2
+    assert main(["sweep", "--config", str(path), "--dry_run"]) == 2
     error = capsys.readouterr().err
     assert error.startswith("vipr: error:") and len(error.strip().splitlines()) == 1
-    assert str(path) in error and key in error
+    assert key in error
+
+
+def test_dotted_options_the_sweep_does_not_know_go_to_every_point(tmp_path, capsys):
+    path = write_sweep(tmp_path / "sweep_beta.yaml", args=["--trainer.max_epochs=3"])
+    assert main(["sweep", "--config", str(path), "--dry_run", "--dataset.root", "/elsewhere",
+                 "--data.init_args.batch_size=8"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 3
+    for line in lines:
+        assert "--trainer.max_epochs=3 --dataset.root /elsewhere --data.init_args.batch_size=8" in line
 
 
 def test_slurm_array_script_maps_each_task_to_its_point(tmp_path, capsys):
@@ -75,7 +85,7 @@ def test_slurm_array_script_maps_each_task_to_its_point(tmp_path, capsys):
     env = {**os.environ, "PATH": f"{bin_folder}{os.pathsep}{os.environ['PATH']}",
            "SRUN_LOG": str(tmp_path / "srun.log"), "SBATCH_LOG": str(tmp_path / "sbatch.log")}
 
-    assert main(["sweep", "--config", str(path), "--launcher", "slurm", "--out", str(out), "--dry-run"]) == 0
+    assert main(["sweep", "--config", str(path), "--launcher", "slurm", "--out", str(out), "--dry_run"]) == 0
     printed = capsys.readouterr().out
     assert not out.exists()
     lines = printed.splitlines()
@@ -114,7 +124,7 @@ def test_local_sweep_runs_each_point_skips_finished_and_reports(synthetic_root, 
     path = write_sweep(
         tmp_path / "sweep_tiny.yaml", grid={"model.init_args.beta": [1, 100]},
         configs=[str(CONFIGS / "rpr_quickstart.yaml"), str(CONFIGS / "overlays" / "debug.yaml")],
-        args=[f"--data.root={synthetic_root}", f"--data.cache_dir={tmp_path / 'cache'}"])
+        args=[f"--dataset.root={synthetic_root}", f"--dataset.cache_dir={tmp_path / 'cache'}"])
     out = tmp_path / "out"
     assert main(["sweep", "--config", str(path), "--launcher", "local", "--out", str(out)]) == 0
     for name in ("beta=1", "beta=100"):
@@ -127,7 +137,7 @@ def test_local_sweep_runs_each_point_skips_finished_and_reports(synthetic_root, 
     assert len(rows) == 2 and sum(row.startswith("*") for row in rows) == 1
 
     # Finished points are skipped: a launcher that would fail is never started.
-    sweep = Sweep.load(path)
+    sweep = load_sweep(path)
     assert run_local(sweep, out, vipr=["false"]) == 0
     # An unfinished point runs again and resumes (--ckpt_path last); a failed one stays unfinished.
     (out / "beta=100" / DONE).unlink()

@@ -9,7 +9,8 @@ trainer:
   limit_test_batches: 2
   num_sanity_val_steps: 0
   enable_progress_bar: false
+dataset:
+  num_workers: 0
 data:
   init_args:
-    num_workers: 0
     batch_size: 2

@@ -120,8 +120,8 @@ def callbacks_overlay(path: Path, *callbacks: tuple[str, dict]) -> Path:
 def apr_args(root: Path, run: Path, *extra: str) -> list[str]:
     """`vipr fit` arguments for a tiny APR on the synthetic data (5 steps an epoch, 2 epochs)."""
     return ["--config", str(CONFIGS / "apr_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
-            "--data.root", str(root), "--data.short_side", "48", "--data.crop", "32", "--data.batch_size", "4",
-            "--data.cache_dir", str(run.parent / "cache"), "--model.head_width", "16", "--model.batchnorm_batches", "1",
+            "--dataset.root", str(root), "--dataset.short_side", "48", "--dataset.crop", "32", "--data.batch_size", "4",
+            "--dataset.cache_dir", str(run.parent / "cache"), "--model.head_width", "16", "--model.batchnorm_batches", "1",
             "--trainer.limit_train_batches", "5", "--trainer.limit_val_batches", "1", "--trainer.max_epochs", "2",
             "--trainer.logger", "false", "--trainer.default_root_dir", str(run), *extra]
 
@@ -129,7 +129,7 @@ def apr_args(root: Path, run: Path, *extra: str) -> list[str]:
 def rpr_args(root: Path, run: Path, *extra: str) -> list[str]:
     """`vipr fit` arguments for the RPR (DIS flow) on the synthetic data (6 steps an epoch, 2 epochs)."""
     return ["--config", str(CONFIGS / "rpr_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
-            "--data.root", str(root), "--data.batch_size", "8", "--data.cache_dir", str(run.parent / "cache"),
+            "--dataset.root", str(root), "--data.batch_size", "8", "--dataset.cache_dir", str(run.parent / "cache"),
             "--model.dropout", "0.1", "--trainer.limit_train_batches", "6", "--trainer.limit_val_batches", "1",
             "--trainer.max_epochs", "2", "--trainer.logger", "false", "--trainer.default_root_dir", str(run), *extra]
 
@@ -215,7 +215,7 @@ class PoisonWeights(Callback):
 def pe_args(root: Path, run: Path, apr: Path, rpr: Path, *extra: str) -> list[str]:
     """`vipr fit` arguments for the PE on the tiny APR and RPR checkpoints (4 steps an epoch, 2 epochs)."""
     return ["--config", str(CONFIGS / "pe_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
-            "--data.root", str(root), "--data.batch_size", "8", "--data.cache_dir", str(run.parent / "cache"),
-            "--model.init_args.apr_checkpoint", str(apr), "--model.init_args.rpr_checkpoint", str(rpr),
+            "--dataset.root", str(root), "--data.batch_size", "8", "--dataset.cache_dir", str(run.parent / "cache"),
+            "--data.init_args.apr_checkpoint", str(apr), "--data.init_args.rpr_checkpoint", str(rpr),
             "--trainer.limit_train_batches", "4", "--trainer.limit_val_batches", "1", "--trainer.max_epochs", "2",
             "--trainer.logger", "false", "--trainer.default_root_dir", str(run), *extra]

@@ -6,11 +6,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from datasets import known_poses, write_image, write_industry_csv, write_seven_scenes
+from datasets import known_poses, write_image, write_industry_csv, write_seven_scenes, pose_datamodule
 from reliability_helpers import CONFIGS
 
 from vipr.orchestration.cli import main
-from vipr.data.datamodule import PoseDataModule
 from vipr.data.validation import check_image, frame_gaps, read_validated
 from vipr.core.errors import DataError
 
@@ -43,10 +42,10 @@ def damaged(tmp_path):
 def test_every_bad_file_is_listed_with_its_reason(damaged):
     root, expected = damaged
     with pytest.raises(DataError) as caught:
-        PoseDataModule(root=str(root), short_side=32, crop=32, num_workers=0).setup("fit")
+        pose_datamodule(str(root), short_side=32, crop=32, num_workers=0).setup("fit")
     lines = str(caught.value).splitlines()
-    assert lines[0] == (f"data.root {root}: 6 problems in the train split (fix or remove these files; "
-                        "--data.validate off skips this check):")
+    assert lines[0] == (f"dataset.root {root}: 6 problems in the train split (fix or remove these files; "
+                        "--dataset.validate off skips this check):")
     for path, reason in expected.items():
         assert any(line.startswith(f"  {path}") and reason in line for line in lines[1:]), (path, lines)
     assert len(lines) == 1 + len(expected)
@@ -55,9 +54,9 @@ def test_every_bad_file_is_listed_with_its_reason(damaged):
 def test_vipr_fit_stops_at_start_up_with_the_list(damaged, tmp_path, capsys):
     root, expected = damaged
     code = main(["fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
-                 "--data.root", str(root), "--trainer.logger", "false", "--trainer.default_root_dir", str(tmp_path / "run")])
+                 "--dataset.root", str(root), "--trainer.logger", "false", "--trainer.default_root_dir", str(tmp_path / "run")])
     error = capsys.readouterr().err
-    assert code == 2 and "vipr: error: data.root" in error and "Traceback" not in error
+    assert code == 2 and "vipr: error: dataset.root" in error and "Traceback" not in error
     assert all(str(path) in error for path in expected)
     assert not (tmp_path / "run" / "checkpoints").exists()  # stopped before any training
 
@@ -77,7 +76,7 @@ def test_a_clean_split_passes_without_decoding_and_decode_mode_catches_more(tmp_
     assert read_validated(root, "csv", "train", mode="quick")
     with pytest.raises(DataError, match=f"{image}: not a decodable image"):
         read_validated(root, "csv", "train", mode="decode")
-    with pytest.raises(DataError, match="data.validate must be one of quick, decode, off"):
+    with pytest.raises(DataError, match="dataset.validate must be one of quick, decode, off"):
         read_validated(root, "csv", "train", mode="always")
 
 

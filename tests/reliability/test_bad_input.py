@@ -30,17 +30,17 @@ CASES = [
      "Option 'betta' is not accepted"),
     ("wrong type", lambda t: ["--trainer.max_epochs", "ten"], 'Parser key "trainer.max_epochs": Expected a <class \'int\'>'),
     ("wrong type in data", lambda t: ["--data.init_args.batch_size", "many"], 'Parser key "batch_size"'),
-    ("bad choice", lambda t: ["--data.init_args.validation", "sometimes"], 'Parser key "validation"'),
-    ("missing data root", lambda t: ["--data.root", str(t / "nowhere")], "data.root {t}/nowhere: no such folder"),
+    ("bad choice", lambda t: ["--dataset.validation", "sometimes"], 'Parser key "dataset.validation"'),
+    ("missing data root", lambda t: ["--dataset.root", str(t / "nowhere")], "dataset.root {t}/nowhere: no such folder"),
     ("missing config file", lambda t: ["--config", str(t / "absent.yaml")], "File does not exist: '{t}/absent.yaml'"),
     ("broken YAML", lambda t: ["--config", str(write(t / "broken.yaml", "trainer: [max_epochs: 3\n"))], "--config {t}/broken.yaml:2:1: not a plain YAML config"),
-    ("missing checkpoint", lambda t: ["--ckpt_path", str(t / "absent.ckpt")], "ckpt_path {t}/absent.ckpt: no such checkpoint file"),
-    ("checkpoint is a folder", lambda t: ["--ckpt_path", str(t)], "ckpt_path {t}: no such checkpoint file"),
-    ("empty checkpoint", lambda t: ["--ckpt_path", str(write(t / "empty.ckpt", ""))], "empty.ckpt: not a readable checkpoint"),
+    ("missing checkpoint", lambda t: ["--ckpt_path", str(t / "absent.ckpt")], "ckpt_path {t}/absent.ckpt: no such file"),
+    ("checkpoint is a folder", lambda t: ["--ckpt_path", str(t)], "ckpt_path {t}: no such file"),
+    ("empty checkpoint", lambda t: ["--ckpt_path", str(write(t / "empty.ckpt", ""))], "empty.ckpt: not a readable torch file"),
     ("a tensor, not a checkpoint", lambda t: ["--ckpt_path", str(t / "tensor.ckpt")], "tensor.ckpt: not a Lightning checkpoint"),
     ("a stageless checkpoint", lambda t: ["--ckpt_path", str(t / "plain.ckpt")],
      "plain.ckpt: a checkpoint of no vipr stage, expected one of the rpr stage"),
-    ("value refused by the data module", lambda t: ["--data.init_args.holdout_fraction", "1.5"], "data.holdout_fraction must be in [0, 1), got 1.5"),
+    ("value refused by the data module", lambda t: ["--dataset.holdout_fraction", "1.5"], "dataset.holdout_fraction must be in [0, 1), got 1.5"),
 ]
 
 
@@ -48,8 +48,8 @@ CASES = [
 def test_bad_input_is_one_line_naming_it(tmp_path, capsys, synthetic_root, name, extra, expected):
     torch.save(torch.zeros(3), tmp_path / "tensor.ckpt")
     torch.save({"state_dict": {}}, tmp_path / "plain.ckpt")
-    root = [] if "data.root" in expected else ["--data.root", str(synthetic_root)]
-    code = main(rpr(tmp_path, *root, "--data.cache_dir", str(tmp_path / "cache"), *extra(tmp_path)))
+    root = [] if "dataset.root" in expected else ["--dataset.root", str(synthetic_root)]
+    code = main(rpr(tmp_path, *root, "--dataset.cache_dir", str(tmp_path / "cache"), *extra(tmp_path)))
     error = capsys.readouterr().err
     last = error.strip().splitlines()[-1]
     assert code == 2, error[-2000:]

@@ -21,6 +21,8 @@ from test_flow_cache import RAW, consecutive_pairs, write_stream
 from vipr.flow import DisBackend, FlowCache, flow_from_files, zone_features
 from vipr.core.files import TEMP_PREFIX
 
+from datasets import pose_datamodule
+
 
 def _write_forever(root: str, paths: list[str], seed: int) -> None:
     """Write (put) entries of a random window of the pairs, again and again, until killed."""
@@ -124,11 +126,10 @@ def same_size_png(pixels: np.ndarray, size: int) -> bytes:
 
 
 def test_a_changed_backend_setting_never_gets_the_old_entries(synthetic_root, tmp_path):
-    from vipr.data.datamodule import PoseDataModule
     from vipr.flow.settings import FlowSettings
 
     def features(preset: str):
-        datamodule = PoseDataModule(root=str(synthetic_root), image_frames=[], short_side=None, crop=32, batch_size=64,
+        datamodule = pose_datamodule(str(synthetic_root), image_frames=[], short_side=None, crop=32, batch_size=64,
                                     num_workers=0, cache_dir=str(tmp_path / "cache"), augment=False,
                                     flow=FlowSettings(backend="dis", options={"preset": preset}))
         datamodule.setup("fit")

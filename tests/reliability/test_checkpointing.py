@@ -75,7 +75,7 @@ def test_refuses_non_finite_weights_and_keeps_the_good_file(tmp_path):
 
 def test_missing_and_pickled_checkpoints_are_refused(tmp_path):
     io = AtomicCheckpointIO()
-    with pytest.raises(ConfigError, match=r"ckpt_path .*nope\.ckpt: no such checkpoint file"):
+    with pytest.raises(ConfigError, match=r"ckpt_path .*nope\.ckpt: no such file"):
         io.load_checkpoint(tmp_path / "nope.ckpt")
     marker = tmp_path / "ran"
 
@@ -85,7 +85,7 @@ def test_missing_and_pickled_checkpoints_are_refused(tmp_path):
 
     torch.save({"state_dict": {}, "payload": Payload()}, tmp_path / "evil.ckpt")
     torch.save(checkpoint(1.0), backup_path(tmp_path / "evil.ckpt"))  # a pickle never falls back silently
-    with pytest.raises(ConfigError, match=r"evil\.ckpt: refused, not a weights-only checkpoint"):
+    with pytest.raises(ConfigError, match=r"evil\.ckpt: refused, not a weights-only torch file"):
         io.load_checkpoint(tmp_path / "evil.ckpt")
     assert not marker.exists()
 

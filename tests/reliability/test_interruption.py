@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from reliability_helpers import CONFIGS, callbacks_overlay, subprocess_env, weights
 
 from vipr.orchestration.cli import main
@@ -30,8 +31,8 @@ def records(path: Path) -> list[dict]:
 
 def rpr_fit(root: Path, run: Path, epochs: int, *extra: str) -> list[str]:
     """`vipr fit` of the shipped RPR quickstart config on ``root``."""
-    return ["fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"), "--data.root", str(root),
-            "--data.cache_dir", str(run.parent / "cache"), "--trainer.default_root_dir", str(run),
+    return ["fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"), "--dataset.root", str(root),
+            "--dataset.cache_dir", str(run.parent / "cache"), "--trainer.default_root_dir", str(run),
             "--trainer.max_epochs", str(epochs), "--trainer.enable_progress_bar", "false", *extra]
 
 
@@ -150,10 +151,11 @@ def test_a_pipeline_killed_in_its_apr_stage_resumes_that_stage(synthetic_root, t
                                           "go": str(tmp_path / "go")}))
     # The shipped APR stage config; four epochs instead of ten keep the test short.
     config = tmp_path / "pipeline.yaml"
-    config.write_text(f"name: tiny\nout: {out}\ndata: {{root: {synthetic_root}}}\n"
-                      f"stages:\n  apr: [{CONFIGS / 'apr_quickstart.yaml'}, {gate}]\n"
-                      "arguments:\n  apr: [--trainer.max_epochs, '4', --trainer.enable_progress_bar, 'false']\n")
-    process = start(["pipeline", "--config", str(config)])
+    config.write_text(yaml.safe_dump({
+        "name": "tiny", "out": str(out), "dataset": str(CONFIGS / "datasets" / "quickstart.yaml"),
+        "stages": {"apr": {"configs": [str(CONFIGS / "apr_quickstart.yaml"), str(gate)],
+                           "arguments": ["--trainer.max_epochs", "4", "--trainer.enable_progress_bar", "false"]}}}))
+    process = start(["pipeline", "--config", str(config), "--dataset.root", str(synthetic_root)])
     wait_until(tmp_path / "ready", process)
     process.kill()
     process.wait(timeout=60)
@@ -163,7 +165,8 @@ def test_a_pipeline_killed_in_its_apr_stage_resumes_that_stage(synthetic_root, t
     assert checkpoint["epoch"] == 1 and not (out / "apr" / "done.json").exists()
 
     (tmp_path / "apr.jsonl").unlink()
-    rerun = subprocess.run([sys.executable, "-m", "vipr", "pipeline", "--config", str(config)], env=subprocess_env(),
+    rerun = subprocess.run([sys.executable, "-m", "vipr", "pipeline", "--config", str(config), "--dataset.root",
+                            str(synthetic_root)], env=subprocess_env(),
                            capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     assert "apr: resumed and tested" in rerun.stdout

@@ -15,7 +15,10 @@ from reliability_helpers import tiny_config
 from vipr.orchestration.cli import main
 from vipr.core.errors import ConfigError
 from vipr.stages.checkpoints import load_stage
+from vipr.stages.apr import APRModule
 from vipr.stages.rpr import RPRModule
+
+from datasets import pose_datamodule
 
 REPOSITORY = Path(__file__).parents[2]
 SOURCES = sorted([*(REPOSITORY / "src").rglob("*.py"), *(REPOSITORY / "callbacks").rglob("*.py")])
@@ -66,7 +69,7 @@ def test_a_pickled_ckpt_path_is_refused_and_runs_nothing(tmp_path, capsys, comma
     config = tiny_config(tmp_path / "tiny.yaml", tmp_path / "run")
     assert main([command, "--config", str(config), "--ckpt_path", str(evil)]) == 2
     error = capsys.readouterr().err.strip().splitlines()[-1]
-    assert error.startswith(f"vipr: error: ckpt_path {evil}: refused, not a weights-only checkpoint")
+    assert error.startswith(f"vipr: error: ckpt_path {evil}: refused, not a weights-only torch file")
     assert not marker.exists()
 
 
@@ -74,14 +77,14 @@ def test_load_stage_refuses_pickles_and_other_stages(tmp_path):
     marker = tmp_path / "marker"
     evil = pickled_checkpoint(tmp_path / "evil.ckpt", marker)
     with pytest.raises(ConfigError, match=r"model\.rpr_checkpoint .*evil\.ckpt: refused"):
-        load_stage(evil, "rpr", key="model.rpr_checkpoint")
+        load_stage(evil, RPRModule, key="model.rpr_checkpoint")
     assert not marker.exists()
     module = RPRModule(hidden=8, fc_hidden=4)
     path = tmp_path / "rpr.ckpt"
     torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams), "vipr_stage": "rpr"}, path)
-    assert isinstance(load_stage(path, "rpr"), RPRModule)
+    assert isinstance(load_stage(path, RPRModule, key="checkpoint"), RPRModule)
     with pytest.raises(ConfigError, match=r"rpr\.ckpt: a checkpoint of the rpr stage, expected one of the apr stage"):
-        load_stage(path, "apr")
+        load_stage(path, APRModule, key="checkpoint")
 
 
 @pytest.mark.parametrize("tagged", [
@@ -104,13 +107,12 @@ def test_yaml_python_tags_are_refused(tmp_path, capsys, tagged):
 
 def test_caches_hold_no_pickles(synthetic_root, tmp_path):
     """Statistics, the image index and the flow cache (zones and flow fields): JSON and .npy only."""
-    from vipr.data.datamodule import PoseDataModule
     from vipr.flow.settings import FlowSettings
 
     cache = tmp_path / "cache"
-    apr = PoseDataModule(root=str(synthetic_root), short_side=48, crop=32, num_workers=0, cache_dir=str(cache))
+    apr = pose_datamodule(str(synthetic_root), short_side=48, crop=32, num_workers=0, cache_dir=str(cache))
     apr.setup("fit")
-    rpr = PoseDataModule(root=str(synthetic_root), image_frames=[], short_side=None, crop=32, batch_size=16,
+    rpr = pose_datamodule(str(synthetic_root), image_frames=[], short_side=None, crop=32, batch_size=16,
                          num_workers=0, cache_dir=str(cache), flow=FlowSettings(backend="dis", store_flow=True))
     rpr.setup("fit")
     next(iter(rpr.train_dataloader()))

@@ -102,7 +102,7 @@ def test_stage_mismatch_and_slurm_test_without_ckpt_path_are_refused(synthetic_r
     assert main(["fit", *apr_args(synthetic_root, tmp_path / "apr"), "--ckpt_path", str(last)]) == 2
     error = capsys.readouterr().err.strip().splitlines()[-1]
     assert error == (f"vipr: error: ckpt_path {last}: a checkpoint of the rpr stage, expected one of the apr stage "
-                     "(each stage resumes only from its own run folder)")
+                     "(each stage resumes from, and builds on, its own run folder only)")
     # On SLURM with an hpc checkpoint and no --ckpt_path, Lightning would test that checkpoint.
     hpc = rpr / "hpc_ckpt_3.ckpt"
     hpc.write_bytes(last.read_bytes())

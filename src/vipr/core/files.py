@@ -1,17 +1,22 @@
-"""Atomic file writes: a temp file in the target's own folder, fsync, ``os.replace``.
+"""Files: atomic writes, content digests, safe YAML reading.
 
-Readers never see a half-written file, and a killed process leaves at most a ``.tmp-*`` file
-that no reader picks up (DESIGN.md §4). The temp file sits in the target folder because
-``os.replace`` is atomic only within one filesystem.
+Writes go to a temp file in the target's own folder, are fsynced and published with
+``os.replace``: readers never see a half-written file, and a killed process leaves at most a
+``.tmp-*`` file that no reader picks up (docs/design.md, "Files"). The temp file sits in the
+target folder because ``os.replace`` is atomic only within one filesystem.
+
+Digests (sha256 of bytes, of canonical JSON) name cache entries and identify weights.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -53,3 +58,21 @@ def atomic_save_npy(path: str | Path, array: np.ndarray) -> Path:
     buffer = io.BytesIO()
     np.save(buffer, array, allow_pickle=False)
     return atomic_write_bytes(path, buffer.getvalue())
+
+
+def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
+    """sha256 hex of a file's bytes, read in chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        while block := handle.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def canonical_json(value: Any) -> str:
+    """JSON with sorted keys and no whitespace: equal values give equal text (and hashes)."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def text_sha256(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()

@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import torch
 from kornia.geometry.conversions import (
+    axis_angle_to_rotation_matrix,
     quaternion_to_rotation_matrix,
+    rotation_matrix_to_axis_angle,
     rotation_matrix_to_quaternion,
 )
 
@@ -32,6 +34,9 @@ __all__ = [
     "quaternion_rotate",
     "quaternion_to_matrix",
     "matrix_to_quaternion",
+    "so3_exp",
+    "so3_log",
+    "skew",
     "quaternion_from_xyzw",
     "quaternion_to_xyzw",
     "is_rotation_matrix",
@@ -134,6 +139,27 @@ def matrix_to_quaternion(matrix: torch.Tensor) -> torch.Tensor:
     eps = 1e-12 if matrix.dtype == torch.float64 else 1e-8
     q = rotation_matrix_to_quaternion(matrix.contiguous(), eps=eps)
     return quaternion_hemisphere(quaternion_normalize(q))
+
+
+def so3_exp(rotation_vector: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices ``(*, 3, 3)`` of rotation vectors ``(*, 3)`` (axis × angle in radians)."""
+    _check_last(rotation_vector, 3, "rotation vector")
+    return axis_angle_to_rotation_matrix(rotation_vector)
+
+
+def so3_log(matrix: torch.Tensor) -> torch.Tensor:
+    """Rotation vectors ``(*, 3)`` (angle in [0, π]) of rotation matrices ``(*, 3, 3)``."""
+    _check_matrix(matrix, "rotation matrix")
+    return rotation_matrix_to_axis_angle(matrix.contiguous())
+
+
+def skew(vector: torch.Tensor) -> torch.Tensor:
+    """``[v]×`` ``(*, 3, 3)`` of vectors ``(*, 3)``: ``skew(a) @ b == a × b``."""
+    _check_last(vector, 3, "vector")
+    x, y, z = vector.unbind(-1)
+    zero = torch.zeros_like(x)
+    return torch.stack([torch.stack([zero, -z, y], -1), torch.stack([z, zero, -x], -1),
+                        torch.stack([-y, x, zero], -1)], -2)
 
 
 def quaternion_from_xyzw(q_xyzw: torch.Tensor) -> torch.Tensor:

@@ -86,3 +86,16 @@ def load_state_dict_checked(network: nn.Module, state: Mapping[str, torch.Tensor
                                                   ("wrong shapes", wrong_shape)) if items)
         raise ConfigError(f"{key} {path}: does not fit {type(network).__name__} ({problems}); expected {expected}")
     network.load_state_dict(state, strict=True)
+
+
+def load_weights_file(network: nn.Module, path: str | Path, *, key: str, expected: str,
+                      ignore: tuple[str, ...] = ()) -> None:
+    """Load the state dict of the weights-only file ``path`` into ``network``, every key checked.
+
+    Args:
+        ignore: top-level module names whose weights the file may hold and ``network`` does not use
+            (e.g. GoogLeNet's ``fc``, ``aux1``, ``aux2``).
+    """
+    state = state_dict_of(read_weights(path, key=key, expected=expected), key=key, path=path, expected=expected)
+    state = {name: value for name, value in state.items() if name.split(".")[0] not in ignore}
+    load_state_dict_checked(network, state, key=key, path=path, expected=expected)

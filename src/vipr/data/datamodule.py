@@ -1,8 +1,11 @@
-"""The DataModule every stage trains from: windows of 4 frames of one camera stream.
+"""The DataModule the image and flow stages train from: windows of 4 frames of one camera stream.
 
-``--data.root`` and ``--data.format`` select the dataset (DESIGN.md §6). Workers decode and
-resize images (uint8, so the host-to-device copy is small); cropping, colour jitter and the
-conversion to float run on the device in :meth:`PoseDataModule.on_after_batch_transfer`
+The dataset, its image sizes and its flow come from the ``dataset`` section
+(:class:`~vipr.data.settings.DatasetSettings`, shared by every stage of a dataset); what is
+loaded comes from the stage: its LightningModule's ``inputs``
+(:class:`~vipr.data.settings.StageInputs`: which frames' images, whether zone features). Workers
+decode and resize images (uint8, so the host-to-device copy is small); cropping, colour jitter and
+the conversion to float run on the device in :meth:`PoseDataModule.on_after_batch_transfer`
 (kornia), with the same random parameters for the frames of a sample.
 
 A batch is a dict:
@@ -11,16 +14,16 @@ A batch is a dict:
 * ``positions`` ``(B, 4, 3)`` and ``quaternions`` ``(B, 4, 4)``: the window's poses, float32,
   camera-to-world, (w, x, y, z);
 * ``sequence``: B sequence names; ``start``: ``(B,)`` index of the window's first frame;
-* ``zones`` ``(B, 3, 512)`` with a ``flow`` section: the zone features of the pairs
-  (t-1,t), (t,t+1), (t+1,t+2), from the flow cache (paper §3.2, DESIGN.md §4).
+* ``zones`` ``(B, 3, 512)`` for a stage that uses them: the zone features of the pairs
+  (t-1,t), (t,t+1), (t+1,t+2), from the flow cache (paper §3.2; docs/design.md, "Flow cache").
 
 The flow cache is filled during the first epoch: a CPU backend (DIS) runs in the workers on the
 pairs the cache lacks (under DDP, each rank computes its share of them in :meth:`setup` instead,
-so that no pair is computed twice); a network backend (FlowNet2-S, RAFT) fills it in :meth:`setup` on the
-trainer's device, in batches (under DDP on global rank 0 only, the other ranks wait). Before that, :meth:`setup` makes sure the image index knows every
-frame's digest and persists it, so that from then on (the second epoch, a resumed run, another
-stage) a window's zone features come from ``os.stat`` and one ``np.load`` per pair: no image is
-opened or decoded.
+so that no pair is computed twice); a network backend (FlowNet2-S, RAFT) fills it in
+:meth:`setup` on the trainer's device, in batches (under DDP on global rank 0 only, the other
+ranks wait). Before that, :meth:`setup` makes sure the image index knows every frame's digest and
+persists it, so that from then on (the second epoch, a resumed run, another stage) a window's zone
+features come from ``os.stat`` and one ``np.load`` per pair: no image is opened or decoded.
 """
 
 from __future__ import annotations
@@ -33,18 +36,17 @@ import torch
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset
 
+from vipr.core.errors import ConfigError, DataError
 from vipr.data.augmentation import WindowAugmentation
 from vipr.data.images import load_rgb
-from vipr.data.readers import Format
 from vipr.data.records import WINDOW_SIZE, Sequence, Window, make_windows
 from vipr.data.resumable import (ResumableDataLoader, ResumableSampler, leave_stop_signals_to_the_trainer,
                                  trainer_progress)
-from vipr.data.validation import read_validated
+from vipr.data.settings import DatasetSettings, StageInputs
 from vipr.data.statistics import TrainingStatistics, load_or_compute_statistics
-from vipr.core.errors import ConfigError, DataError
+from vipr.data.validation import read_validated
 from vipr.flow.backend import FlowBackend
 from vipr.flow.cache import FlowCache
-from vipr.flow.settings import FlowSettings
 
 
 class WindowDataset(Dataset):
@@ -102,94 +104,94 @@ class PoseDataModule(LightningDataModule):
     """Windows of 4 consecutive frames from a dataset in any supported format.
 
     Args:
-        root: dataset folder.
-        format: ``7scenes`` (also the synthetic data), ``cambridge`` or ``csv``.
-        scenes: scenes (sub-folders) to use; None for all.
-        image_frames: which frames of the window t-1, t, t+1, t+2 (indices 0-3) to load images
-            for: ``[0, 1, 2]`` for the APR, ``[1]`` for single-frame PoseNet.
-        short_side: images are resized so that their shorter side has this length (pixels);
-            None keeps the stored size.
-        crop: side of the square crop fed to the network (paper: 224).
+        dataset: the dataset section (root, format, sizes, flow, validation split, workers).
         batch_size: windows per batch.
-        num_workers: DataLoader worker processes.
-        validation: ``holdout`` (the tail of each training sequence), ``test`` (the test split,
-            as much of the PoseNet literature does) or ``none``.
-        holdout_fraction: fraction of each training sequence held out with ``validation=holdout``.
         stride: frames between the starts of consecutive training windows.
-        augment: random resized crops and colour jitter during training (else centre crops).
+        augment: random crop jitter and colour jitter during training (else centre crops).
         crop_scale: random zoom range before the centre crop in training (1: the evaluation
             crop's field of view; see :mod:`vipr.data.augmentation`).
         crop_shift: largest random shift of the training crop, as a fraction of the image size.
         color_jitter: strength of brightness, contrast and saturation jitter.
-        cache_dir: where statistics and flow are cached; default ``<root>/.vipr-cache``.
-        flow: the flow section (backend, weights, preprocessing); None for stages without flow.
-        validate: start-up check of every frame and pose (:mod:`vipr.data.validation`): ``quick``
-            (file signatures and end markers, pose values, frame gaps; no decoding), ``decode``
-            (also decodes every image) or ``off``. Every bad file is listed in one error.
+        image_frames: window indices (0-3) whose images to load; None: what the stage asks for
+            (its ``inputs``). Give it where no stage is attached (tools, tests).
+        zones: whether to load zone features; None: what the stage asks for.
     """
 
     def __init__(
         self,
-        root: str,
-        format: Format = "7scenes",
-        scenes: list[str] | None = None,
-        image_frames: list[int] = [0, 1, 2],  # noqa: B006 - jsonargparse needs a literal default
-        short_side: int | None = 256,
-        crop: int = 224,
+        dataset: DatasetSettings,
         batch_size: int = 16,
-        num_workers: int = 2,
-        validation: Literal["holdout", "test", "none"] = "holdout",
-        holdout_fraction: float = 0.1,
         stride: int = 1,
         augment: bool = True,
         crop_scale: tuple[float, float] = (1.0, 1.1),
         crop_shift: float = 0.03,
         color_jitter: float = 0.3,
-        cache_dir: str | None = None,
-        flow: FlowSettings | None = None,
-        validate: Literal["quick", "decode", "off"] = "quick",
+        image_frames: list[int] | None = None,
+        zones: bool | None = None,
     ):
         super().__init__()
-        if any(not 0 <= index < WINDOW_SIZE for index in image_frames):
+        if not dataset.root:
+            raise ConfigError("dataset.root is not set: give --dataset.root DIR or a dataset section "
+                              "(dataset: configs/datasets/<name>.yaml)")
+        if image_frames is not None and any(not 0 <= index < WINDOW_SIZE for index in image_frames):
             raise ConfigError(f"data.image_frames must be indices 0-{WINDOW_SIZE - 1}, got {image_frames}")
-        if short_side is not None and short_side < crop:
-            raise ConfigError(f"data.short_side ({short_side}) must be at least data.crop ({crop})")
-        if not 0.0 <= holdout_fraction < 1.0:
-            raise ConfigError(f"data.holdout_fraction must be in [0, 1), got {holdout_fraction}")
-        self.root = Path(root).expanduser()
-        self.format = format
-        self.scenes = scenes
-        self.image_frames = list(image_frames)
-        self.short_side = short_side
-        self.crop = crop
+        if dataset.short_side is not None and dataset.short_side < dataset.crop:
+            raise ConfigError(f"dataset.short_side ({dataset.short_side}) must be at least dataset.crop ({dataset.crop})")
+        if not 0.0 <= dataset.holdout_fraction < 1.0:
+            raise ConfigError(f"dataset.holdout_fraction must be in [0, 1), got {dataset.holdout_fraction}")
+        self.dataset = dataset
+        self.root = Path(dataset.root).expanduser()
+        self.format = dataset.format
+        self.scenes = dataset.scenes
+        self.short_side = dataset.short_side
+        self.crop = dataset.crop
+        self.flow = dataset.flow
+        self.validation = dataset.validation
+        self.holdout_fraction = dataset.holdout_fraction
+        self.num_workers = dataset.num_workers
+        self.validate = dataset.validate
+        self.cache_dir = Path(dataset.cache_dir).expanduser() if dataset.cache_dir else self.root / ".vipr-cache"
         self.batch_size = batch_size
-        self.num_workers = num_workers
-        self.validation = validation
-        self.holdout_fraction = holdout_fraction
         self.stride = stride
         self.augment = augment
         self.crop_scale = tuple(crop_scale)
         self.crop_shift = crop_shift
         self.color_jitter = color_jitter
-        self.cache_dir = Path(cache_dir).expanduser() if cache_dir else self.root / ".vipr-cache"
+        self.requested = (None if image_frames is None else tuple(image_frames), zones)
+        self.image_frames = list(image_frames) if image_frames is not None else [0, 1, 2]
+        self.zones = bool(zones)
         self.augmentation = WindowAugmentation(
-            crop, scale=tuple(crop_scale), shift=crop_shift, brightness=color_jitter, contrast=color_jitter, saturation=color_jitter,
-            hue=min(color_jitter, 0.1) / 5,
+            dataset.crop, scale=tuple(crop_scale), shift=crop_shift, brightness=color_jitter, contrast=color_jitter,
+            saturation=color_jitter, hue=min(color_jitter, 0.1) / 5,
         )
         self.statistics: TrainingStatistics | None = None
         self.sequences: dict[str, list[Sequence]] = {}
-        self.flow = flow
-        self.validate = validate
         self.flow_backend: FlowBackend | None = None
         self.flow_cache: FlowCache | None = None
+
+    def dataset_identity(self) -> dict:
+        return self.dataset.identity()
+
+    def _resolve_inputs(self) -> None:
+        """Load what the attached stage consumes (its ``inputs``), or what was asked for explicitly."""
+        module = getattr(self.trainer, "lightning_module", None) if self.trainer is not None else None
+        inputs: StageInputs | None = getattr(module, "inputs", None)
+        frames, zones = self.requested
+        if inputs is None:
+            return
+        if frames is not None and tuple(frames) != tuple(inputs.image_frames):
+            raise ConfigError(f"data.image_frames is {list(frames)} but the {module.stage} stage uses the images "
+                              f"of {list(inputs.image_frames)}; leave data.image_frames out")
+        self.image_frames, self.zones = list(inputs.image_frames), bool(inputs.zones)
 
     # -- reading ---------------------------------------------------------------------------
     def _read(self, split: Literal["train", "test"]) -> list[Sequence]:
         if not self.root.is_dir():
-            raise DataError(f"data.root {self.root}: no such folder (generate one with `vipr synth --out {self.root}`)")
+            raise DataError(f"dataset.root {self.root}: no such folder (generate one with `vipr synth --out {self.root}`)")
         return read_validated(self.root, self.format, split, self.scenes, self.validate, self.cache_dir)
 
     def setup(self, stage: str) -> None:
+        self._resolve_inputs()
         if stage in ("fit", "validate") and "train" not in self.sequences:
             train = self._read("train")
             if self.validation == "holdout":
@@ -212,7 +214,7 @@ class PoseDataModule(LightningDataModule):
 
     def _prepare_flow(self, splits: list[str]) -> None:
         """Index every frame's digest (and, for network backends, fill the cache) before any worker starts."""
-        if self.flow is None:
+        if not self.zones:
             return
         if self.flow_cache is None:
             self.cache_dir.mkdir(parents=True, exist_ok=True)
@@ -284,8 +286,8 @@ class PoseDataModule(LightningDataModule):
         try:
             self.cache_dir.mkdir(parents=True, exist_ok=True)
         except OSError as error:
-            raise DataError(f"data.cache_dir {self.cache_dir}: cannot create it ({error.strerror}); "
-                            "set --data.cache_dir to a writable folder") from None
+            raise DataError(f"dataset.cache_dir {self.cache_dir}: cannot create it ({error.strerror}); "
+                            "set --dataset.cache_dir to a writable folder") from None
         return load_or_compute_statistics(sequences, self.short_side, self.cache_dir)
 
     # -- loaders ---------------------------------------------------------------------------
@@ -294,8 +296,8 @@ class PoseDataModule(LightningDataModule):
         return make_windows(self.sequences.get(split, []), WINDOW_SIZE, stride)
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
-        dataset = WindowDataset(self.windows(split), self.image_frames, self.short_side, self.flow_cache,
-                                self.flow_backend)
+        dataset = WindowDataset(self.windows(split), self.image_frames, self.short_side,
+                                self.flow_cache if self.zones else None, self.flow_backend)
         trainer = self.trainer
         if shuffle and (trainer is None or trainer.world_size == 1):
             # Same order in a resumed run, also after a mid-epoch checkpoint (vipr.data.resumable);
@@ -346,6 +348,8 @@ class PoseDataModule(LightningDataModule):
         """What a stage's inputs depend on, as plain values: stored in every stage checkpoint so
         that a later stage (PE, E2E, streaming inference) prepares frames exactly as training did."""
         return {
+            "dataset": self.dataset_identity(),
+            "cache_dir": str(self.cache_dir),
             "image_frames": list(self.image_frames),
             "short_side": self.short_side,
             "crop": self.crop,
@@ -354,11 +358,11 @@ class PoseDataModule(LightningDataModule):
             "color_jitter": self.color_jitter,
             "validation": self.validation,
             "holdout_fraction": self.holdout_fraction,
-            "flow": dataclasses.asdict(self.flow) if self.flow is not None else None,
+            "flow": dataclasses.asdict(self.flow) if self.zones else None,
         }
 
     def state_dict(self) -> dict:
-        state = {"settings": self.settings()}
+        state = {}
         if self.statistics is not None:
             state["statistics"] = self.statistics.to_json()
         return state

@@ -15,7 +15,8 @@ difference during PE training:
   noise of a window's three frames shares a common part: ``ε_n = √ρ·c + √(1−ρ)·e_n`` with ρ the
   lag-one correlation of the validation residuals.
 
-All functions are pure torch (no Lightning).
+All functions are pure torch (no Lightning). The PE's DataModule (:mod:`vipr.data.stage_inputs`)
+calibrates the noise at its first fit and adds it to the training batches.
 """
 
 from __future__ import annotations
@@ -45,6 +46,21 @@ class InputNoise:
     @classmethod
     def none(cls) -> "InputNoise":
         return cls(torch.zeros(3), 0.0, 0.0)
+
+    def is_set(self) -> bool:
+        return bool(self.position_std.abs().sum() > 0) or self.rotation_std > 0
+
+    def scaled(self, factor: float) -> "InputNoise":
+        return InputNoise(self.position_std * factor, self.rotation_std * factor, self.correlation)
+
+    def to_state(self) -> dict:
+        """Plain tensors and floats (a checkpoint entry that loads weights-only)."""
+        return {"position_std": self.position_std.clone(), "rotation_std": float(self.rotation_std),
+                "correlation": float(self.correlation)}
+
+    @classmethod
+    def from_state(cls, state: dict) -> "InputNoise":
+        return cls(state["position_std"].clone(), float(state["rotation_std"]), float(state["correlation"]))
 
     def as_dict(self) -> dict:
         return {"position_std_m": [float(value) for value in self.position_std],

@@ -1,7 +1,7 @@
 """The dataset format registry: one name per on-disk format of DESIGN.md §3.
 
 ``read_sequences(root, format, split)`` is what the DataModule and the command line call
-(``--data.root``, ``--data.format``); each format's reader lives in its own module and returns
+(``--dataset.root``, ``--dataset.format``); each format's reader lives in its own module and returns
 the same :class:`~vipr.data.records.Sequence` records (camera-to-world poses, camera centres in
 metres, unit quaternions (w, x, y, z) with w >= 0, one record per camera stream), ready for
 :func:`~vipr.data.records.make_windows`.

@@ -1,14 +1,31 @@
-"""The PE's inputs (paper §3.3): the frozen APR's and RPR's predictions for every window.
+"""The PE's data (paper §3.3): every window's APR and RPR predictions, computed once and cached.
 
-The PE trains on the outputs of two finished stages. They do not change while it trains, so
-they are computed once per split, with the stages in eval mode, and cached as a ``.npz`` of
-plain arrays (no pickle) under ``<data cache_dir>/pe-inputs/``. The cache key covers both
-checkpoint files' bytes, the windows (sequence, start) and how the images were prepared, so a
-retrained stage or other data never serve stale predictions.
+The PE fuses the outputs of two finished stages, named by ``apr_checkpoint`` and
+``rpr_checkpoint``. :class:`StageInputsDataModule` loads both (weights-only, stage checked), runs
+them once, in eval mode, over every window of the splits a command needs, and caches the results
+as ``.npz`` files of plain arrays under ``<cache_dir>/pe-inputs/``, keyed by both checkpoint
+files' bytes, the windows and how frames were prepared: a retrained stage or other data never
+serve stale predictions, and a damaged file is recomputed. Frames are prepared exactly as each
+stage was trained: image sizes and crop from the APR checkpoint, the flow from the RPR's
+(:mod:`vipr.stages.checkpoints`); the dataset and its validation split come from the ``dataset``
+section, which must split as the APR did. Under DDP global rank 0 computes, the other ranks wait
+and read the same files.
 
-Frames are prepared exactly as each stage was trained: the image and flow settings come from
-the stage checkpoints (``PoseDataModule.settings()`` is stored in every checkpoint), and only
-the dataset (root, format, scenes, splits) comes from the PE's own data section.
+The PE, the EKF baseline (:mod:`vipr.baselines.fusion`, on the validation windows) and the
+calibrated-noise remedy read the predictions from here.
+
+The remedy against the PE learning to copy the APR on the APR's own training images (which it
+predicts better than unseen ones):
+
+* ``augmented`` (default): the training windows' predictions are of randomly augmented views
+  (``augmented_views`` of them, one per epoch in turn);
+* ``noise``: noise calibrated on the held-out validation frames is added to the APR's training
+  poses (:mod:`vipr.data.input_noise`);
+* ``both``; ``none`` reproduces the trap.
+
+A batch: ``p (B, 3, 3)``, ``q (B, 3, 4)`` (the APR's poses of t-1, t, t+1), ``dp (B, 3, 3)``,
+``dq (B, 3, 4)`` (the RPR's of the pairs (t-1,t), (t,t+1), (t+1,t+2)), the window's true
+``positions (B, 4, 3)`` and ``quaternions (B, 4, 4)``, ``sequence`` and ``start``.
 """
 
 from __future__ import annotations
@@ -16,19 +33,28 @@ from __future__ import annotations
 import hashlib
 import io
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
+from lightning.pytorch import LightningDataModule
+from torch.utils.data import Dataset
 
 from vipr.core.errors import ConfigError
-from vipr.flow._hashing import canonical_json, file_sha256
-from vipr.core.files import atomic_write_bytes
+from vipr.core.files import atomic_write_bytes, canonical_json, file_sha256
+from vipr.data.datamodule import PoseDataModule
+from vipr.data.input_noise import InputNoise, calibrate
+from vipr.data.records import Window
+from vipr.data.resumable import ResumableDataLoader, ResumableSampler, trainer_progress
+from vipr.data.settings import DatasetSettings
+from vipr.flow.settings import FlowSettings
 
-# Where Lightning stores a DataModule's state_dict in a checkpoint: its class's qualified name.
-DATAMODULE_STATE = "PoseDataModule"
 FORMAT_VERSION = 1
+Remedy = Literal["augmented", "noise", "both", "none"]
+SPLITS = {"fit": ["train", "validation"], "validate": ["validation"], "test": ["test"], "predict": ["test"]}
 
 
 @dataclass
@@ -53,17 +79,14 @@ class WindowPredictions:
     def __len__(self) -> int:
         return len(self.sequences)
 
-    def rows(self, sequences: list[str], starts: torch.Tensor) -> torch.Tensor:
-        """Row indices of the windows ``(sequence, start)``; an unknown window is a ConfigError."""
+    def row(self, sequence: str, start: int) -> int:
+        """The row of window ``(sequence, start)``; an unknown window is a ConfigError."""
         if not hasattr(self, "_rows"):
-            self._rows = {(name, int(start)): row for row, (name, start) in enumerate(zip(self.sequences, self.starts))}
+            self._rows = {(name, int(first)): row for row, (name, first) in enumerate(zip(self.sequences, self.starts))}
         try:
-            return torch.tensor([self._rows[(name, int(start))] for name, start in zip(sequences, starts)])
-        except KeyError as error:
-            raise ConfigError(f"no cached APR/RPR prediction for window {error.args[0]}") from None
-
-    def take(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        return self.p[rows], self.q[rows], self.dp[rows], self.dq[rows]
+            return self._rows[(sequence, int(start))]
+        except KeyError:
+            raise ConfigError(f"no cached APR/RPR prediction for window {(sequence, int(start))}") from None
 
     def to_bytes(self) -> bytes:
         buffer = io.BytesIO()
@@ -81,17 +104,8 @@ class WindowPredictions:
             return cls(sequences=[str(name) for name in arrays["sequences"]], **values)
 
 
-def stage_data_settings(checkpoint: dict, path: str | Path, key: str) -> dict:
-    """The data settings (image frames, sizes, flow) a stage checkpoint was trained with."""
-    settings = checkpoint.get(DATAMODULE_STATE, {}).get("settings")
-    if settings is None:
-        raise ConfigError(f"{key} {path}: the checkpoint does not record its data settings "
-                          "(written by an older vipr); train the stage again with `vipr fit`")
-    return settings
-
-
 def cache_key(checkpoints: list[Path], split: str, windows: list[tuple[str, int]], preparation: dict) -> str:
-    """A digest over both stage checkpoints' bytes, the windows and the image preparation."""
+    """A digest over both stage checkpoints' bytes, the windows and the frames' preparation."""
     description = {
         "version": FORMAT_VERSION,
         "checkpoints": [file_sha256(path) for path in checkpoints],
@@ -109,8 +123,8 @@ def compute_window_predictions(apr, rpr, loader, augmentation, device: torch.dev
 
     Args:
         apr, rpr: the stage LightningModules (:class:`~vipr.stages.apr.APRModule`, ``RPRModule``).
-        loader: batches of the input DataModule: images of t-1, t, t+1 and zone features.
-        augmentation: the DataModule's :class:`~vipr.data.augmentation.WindowAugmentation`.
+        loader: batches of images of t-1, t, t+1 and zone features (a :class:`PoseDataModule`'s).
+        augmentation: that DataModule's :class:`~vipr.data.augmentation.WindowAugmentation`.
         augment: random crops and colour jitter (as in training) instead of centre crops.
     """
     from tqdm import tqdm
@@ -130,7 +144,7 @@ def compute_window_predictions(apr, rpr, loader, augmentation, device: torch.dev
                              **{name: torch.cat(parts[name]) for name in ("starts", "p", "q", "dp", "dq")})
 
 
-def load_or_compute(path: Path, compute) -> WindowPredictions:
+def load_or_compute(path: Path, compute: Callable[[], WindowPredictions]) -> WindowPredictions:
     """The cached predictions at ``path``, or ``compute()`` published there atomically.
 
     A damaged file (truncated, another format) is recomputed and replaced.
@@ -143,3 +157,236 @@ def load_or_compute(path: Path, compute) -> WindowPredictions:
     predictions = compute()
     atomic_write_bytes(path, predictions.to_bytes())
     return predictions
+
+
+class WindowPredictionsDataset(Dataset):
+    """The windows of a split with their predictions: the clean view, or the training epoch's view."""
+
+    def __init__(self, windows: list[Window], views: list[WindowPredictions], view_of: Callable[[], int]):
+        self.windows, self.views, self.view_of = windows, views, view_of
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def __getitem__(self, index: int) -> dict:
+        window = self.windows[index]
+        view = self.views[self.view_of()]
+        row = view.row(window.sequence.name, window.start)
+        return {"p": view.p[row], "q": view.q[row], "dp": view.dp[row], "dq": view.dq[row],
+                "positions": window.positions.float(), "quaternions": window.quaternions.float(),
+                "sequence": window.sequence.name, "start": window.start}
+
+
+class StageInputsDataModule(LightningDataModule):
+    """The APR's and RPR's predictions of every window, for the PE (see the module docstring).
+
+    Args:
+        dataset: the dataset section; its ``validation`` split must be the APR's.
+        apr_checkpoint, rpr_checkpoint: the stage checkpoints (``runs/<name>/checkpoints/last.ckpt``).
+        batch_size: windows per PE batch.
+        remedy: ``augmented``, ``noise``, ``both`` or ``none``.
+        augmented_views: augmented views of the training windows with ``augmented``/``both``.
+        noise_scale: multiplies the calibrated noise with ``noise``/``both`` (1: as measured).
+        prediction_batch_size: windows per batch when running the APR and RPR.
+    """
+
+    def __init__(self, dataset: DatasetSettings, apr_checkpoint: str, rpr_checkpoint: str, batch_size: int = 32,
+                 remedy: Remedy = "augmented", augmented_views: int = 2, noise_scale: float = 1.0,
+                 prediction_batch_size: int = 64):
+        super().__init__()
+        if not dataset.root:
+            raise ConfigError("dataset.root is not set: give --dataset.root DIR or a dataset section "
+                              "(dataset: configs/datasets/<name>.yaml)")
+        self.dataset = dataset
+        self.apr_checkpoint, self.rpr_checkpoint = Path(apr_checkpoint).expanduser(), Path(rpr_checkpoint).expanduser()
+        self.batch_size = batch_size
+        self.remedy = remedy
+        self.augmented_views = augmented_views
+        self.noise_scale = noise_scale
+        self.prediction_batch_size = prediction_batch_size
+        self.device: torch.device | None = None  # default: the trainer's, else the CPU
+        self.predictions: dict[str, list[WindowPredictions]] = {}
+        self.windows: dict[str, list[Window]] = {}
+        self.noise = InputNoise.none()
+        self.noise_generator = torch.Generator().manual_seed(0)
+        self._frames: PoseDataModule | None = None
+
+    def dataset_identity(self) -> dict:
+        return self.dataset.identity()
+
+    # -- the stages and their frames ---------------------------------------------------------
+    def stage_settings(self) -> tuple[dict, dict]:
+        """How the APR and the RPR prepared their inputs (read from their checkpoints)."""
+        from vipr.stages.checkpoints import data_settings, read_stage_checkpoint
+
+        found = []
+        for stage, path in (("apr", self.apr_checkpoint), ("rpr", self.rpr_checkpoint)):
+            key = f"data.{stage}_checkpoint"
+            found.append(data_settings(read_stage_checkpoint(path, stage, key=key), key=key, path=path))
+        return found[0], found[1]
+
+    def frames(self) -> PoseDataModule:
+        """The images-and-flow DataModule over this dataset, prepared as the two stages were trained."""
+        if self._frames is not None:
+            return self._frames
+        apr, rpr = self.stage_settings()
+        if (self.dataset.validation, self.dataset.holdout_fraction) != (apr["validation"], apr["holdout_fraction"]):
+            # The remedy and the EKF's noise need frames the APR never trained on.
+            raise ConfigError(f"dataset.validation/holdout_fraction are {self.dataset.validation}/"
+                              f"{self.dataset.holdout_fraction} but the APR at {self.apr_checkpoint} was trained with "
+                              f"{apr['validation']}/{apr['holdout_fraction']}; use the same split")
+        if rpr.get("flow") is None:
+            raise ConfigError(f"data.rpr_checkpoint {self.rpr_checkpoint}: a stage trained without zone features")
+        if sorted(apr["image_frames"]) != [0, 1, 2]:
+            raise ConfigError(f"data.apr_checkpoint {self.apr_checkpoint}: a {len(apr['image_frames'])}-frame model; "
+                              "the PE needs the 3-frame APR (model.frames: 3)")
+        settings = DatasetSettings(**{**self.dataset.to_dict(), "short_side": apr["short_side"], "crop": apr["crop"],
+                                      "flow": FlowSettings(**rpr["flow"])})
+        self._frames = PoseDataModule(settings, batch_size=self.prediction_batch_size, augment=False,
+                                      crop_scale=tuple(apr["crop_scale"]), crop_shift=apr["crop_shift"],
+                                      color_jitter=apr["color_jitter"], image_frames=[0, 1, 2], zones=True)
+        return self._frames
+
+    def _device(self) -> torch.device:
+        if self.device is not None:
+            return torch.device(self.device)
+        return self.trainer.strategy.root_device if self.trainer is not None else torch.device("cpu")
+
+    def _views(self, split: str) -> list[tuple[bool, int]]:
+        views = [(False, 0)]
+        if split == "train" and self.remedy in ("augmented", "both"):
+            views += [(True, view) for view in range(self.augmented_views)]
+        return views
+
+    def _compute(self, splits: list[str]) -> None:
+        from vipr.stages.apr import APRModule
+        from vipr.stages.checkpoints import load_stage
+        from vipr.stages.rpr import RPRModule
+
+        frames = self.frames()
+        for stage in sorted({"test" if split == "test" else "fit" for split in splits}):
+            frames.setup(stage)
+        stages: list = []
+        folder = frames.cache_dir / "pe-inputs"
+        for split in splits:
+            self.windows[split] = frames.windows(split)
+            keys = [(window.sequence.name, window.start) for window in self.windows[split]]
+            if not keys:
+                continue
+
+            def compute(augment: bool, view: int, split: str = split):
+                if not stages:
+                    stages.extend([load_stage(self.apr_checkpoint, APRModule, key="data.apr_checkpoint",
+                                              map_location=self._device()),
+                                   load_stage(self.rpr_checkpoint, RPRModule, key="data.rpr_checkpoint",
+                                              map_location=self._device())])
+                if augment:
+                    # Reproducible views: kornia draws its parameters from torch's global generator.
+                    torch.manual_seed(1000 + view)
+                return compute_window_predictions(*stages, frames._loader(split, shuffle=False), frames.augmentation,
+                                                  self._device(), augment=augment,
+                                                  description=f"PE inputs {split}{f' view {view}' if augment else ''}")
+
+            self.predictions[split] = []
+            for augment, view in self._views(split):
+                preparation = {**frames.settings(), "augment": augment, "view": view}
+                path = folder / f"{cache_key([self.apr_checkpoint, self.rpr_checkpoint], split, keys, preparation)}.npz"
+                self.predictions[split].append(load_or_compute(path, lambda a=augment, v=view: compute(a, v)))
+
+    def setup(self, stage: str) -> None:
+        splits = [split for split in SPLITS.get(stage, ["test"]) if split not in self.predictions]
+        trainer = self.trainer
+        distributed = trainer is not None and trainer.world_size > 1
+        # Under DDP the predictions are computed once, on global rank 0; the other ranks wait and
+        # then read the same cached files.
+        if distributed and not trainer.is_global_zero:
+            trainer.strategy.barrier("vipr-pe-inputs")
+        self._compute(splits)
+        if distributed and trainer.is_global_zero:
+            trainer.strategy.barrier("vipr-pe-inputs")
+        if stage == "fit" and self.remedy in ("noise", "both") and not self.noise.is_set():
+            self.noise = self._calibrated_noise()
+
+    # -- what the PE, the EKF and the remedy read ---------------------------------------------
+    def training_predictions(self) -> WindowPredictions:
+        """The clean predictions of the training windows (the PE standardises its inputs with them)."""
+        return self.predictions["train"][0]
+
+    def paired(self, split: str) -> tuple[WindowPredictions, list[Window]]:
+        """The clean predictions of ``split`` and each row's window (its truth)."""
+        predictions = self.predictions.get(split, [None])[0]
+        if predictions is None:
+            raise ConfigError(f"no APR/RPR predictions for the {split} split (its windows are empty)")
+        windows = {(window.sequence.name, window.start): window for window in self.windows[split]}
+        return predictions, [windows[(name, int(start))] for name, start in zip(predictions.sequences, predictions.starts)]
+
+    def _calibrated_noise(self) -> InputNoise:
+        if "validation" not in self.predictions:
+            raise ConfigError("data.remedy noise calibrates on the held-out validation frames: set "
+                              "dataset.validation: holdout, or data.remedy: augmented|none")
+
+        def apr_and_truth(split: str):
+            predictions, windows = self.paired(split)
+            p = torch.stack([window.positions[:3] for window in windows]).float()
+            q = torch.stack([window.quaternions[:3] for window in windows]).float()
+            return predictions.p, predictions.q, p, q
+
+        return calibrate(apr_and_truth("train"), apr_and_truth("validation")).scaled(self.noise_scale)
+
+    # -- loaders -----------------------------------------------------------------------------
+    def _loader(self, split: str, shuffle: bool):
+        views = self.predictions.get(split)
+        if not views:
+            raise ConfigError(f"no APR/RPR predictions for the {split} split (its windows are empty)")
+        windows = self.windows[split]
+
+        def view_of() -> int:
+            # The augmented views (views[1:]) replace the clean one in training, one per epoch.
+            if not shuffle or len(views) == 1:
+                return 0
+            return 1 + (self.trainer.current_epoch if self.trainer is not None else 0) % (len(views) - 1)
+
+        dataset = WindowPredictionsDataset(windows, views, view_of)
+        sampler = None
+        if shuffle and (self.trainer is None or self.trainer.world_size == 1):
+            # Same order in a resumed run, also mid-epoch (vipr.data.resumable).
+            sampler = ResumableSampler(len(dataset), self.batch_size, torch.initial_seed(),
+                                       lambda: trainer_progress(self.trainer))
+        # In memory: no workers.
+        return ResumableDataLoader(dataset, batch_size=self.batch_size, sampler=sampler,
+                                   shuffle=shuffle and sampler is None, num_workers=0)
+
+    def train_dataloader(self):
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self):
+        return self._loader("validation", shuffle=False) if self.predictions.get("validation") else []
+
+    def test_dataloader(self):
+        return self._loader("test", shuffle=False)
+
+    def predict_dataloader(self):
+        return self._loader("test", shuffle=False)
+
+    def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
+        if self.trainer is not None and self.trainer.training and self.noise.is_set():
+            batch["p"], batch["q"] = self.noise.apply(batch["p"], batch["q"], self.noise_generator)
+        return batch
+
+    # -- checkpoint --------------------------------------------------------------------------
+    def settings(self) -> dict:
+        """What the PE's inputs were (recorded in its checkpoint: streaming inference finds the stages here)."""
+        return {"dataset": self.dataset_identity(), "apr_checkpoint": str(self.apr_checkpoint),
+                "rpr_checkpoint": str(self.rpr_checkpoint), "remedy": self.remedy,
+                "validation": self.dataset.validation, "holdout_fraction": self.dataset.holdout_fraction}
+
+    def state_dict(self) -> dict:
+        # The noise (as calibrated at the first fit) and its generator: a resumed run adds the
+        # noise the uninterrupted run would have added.
+        return {"noise": self.noise.to_state(), "noise_generator": self.noise_generator.get_state()}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        if "noise" in state_dict:
+            self.noise = InputNoise.from_state(state_dict["noise"])
+        if "noise_generator" in state_dict:
+            self.noise_generator.set_state(state_dict["noise_generator"])

@@ -2,7 +2,7 @@
 
 A training run of days must not stop in epoch 3 on a truncated image, nor train on a window that
 silently spans a dropped frame. :func:`read_validated` (called by
-:meth:`PoseDataModule.setup <vipr.data.datamodule.PoseDataModule.setup>`, ``--data.validate``)
+:meth:`PoseDataModule.setup <vipr.data.datamodule.PoseDataModule.setup>`, ``--dataset.validate``)
 reads a split with the format's reader and then checks, without decoding anything by default:
 
 * every colour image: present, not empty, the signature of its type (PNG, JPEG) at the start,
@@ -224,7 +224,7 @@ def read_validated(root: str | Path, format: Format, split: str, scenes: list[st
             message with a line per bad file.
     """
     if mode not in MODES:
-        raise DataError(f"data.validate must be one of {', '.join(MODES)}, got {mode!r}")
+        raise DataError(f"dataset.validate must be one of {', '.join(MODES)}, got {mode!r}")
     root = Path(root)
     try:
         sequences = read_sequences(root, format, split, scenes)
@@ -248,5 +248,5 @@ def read_validated(root: str | Path, format: Format, split: str, scenes: list[st
 
 def _report(root: Path, split: str, problems: list[str]) -> str:
     lines = "\n".join(f"  {problem}" for problem in problems)
-    return (f"data.root {root}: {len(problems)} problem{'s' if len(problems) != 1 else ''} in the {split} split "
-            f"(fix or remove these files; --data.validate off skips this check):\n{lines}")
+    return (f"dataset.root {root}: {len(problems)} problem{'s' if len(problems) != 1 else ''} in the {split} split "
+            f"(fix or remove these files; --dataset.validate off skips this check):\n{lines}")

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vipr.flow._hashing import canonical_json, text_sha256
+from vipr.core.files import canonical_json, text_sha256
 from vipr.flow.backend import FlowBackend
 from vipr.flow.index import ImageDigestIndex
 from vipr.flow.preprocessing import FlowPreprocessing, ImagePair, flow_from_files

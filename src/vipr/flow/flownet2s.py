@@ -28,7 +28,8 @@ from torch import nn
 
 from vipr.core.errors import ConfigError
 from vipr.flow.backend import TorchFlowBackend, state_dict_sha256
-from vipr.flow.weights import load_weights
+from vipr.core.files import file_sha256
+from vipr.core.weights import load_weights_file
 
 CHECKPOINT_NAME = "FlowNet2-S_checkpoint.pth.tar"
 RGB_MAX = 255.0
@@ -181,7 +182,8 @@ class FlowNet2SBackend(TorchFlowBackend):
             raise ConfigError(f"flownet2s needs weights: the path of a local {CHECKPOINT_NAME} "
                               "(from NVIDIA flownet2-pytorch); use flow backend 'dis' to run without weights")
         else:
-            self._weights_sha256 = load_weights(self.network, weights, CHECKPOINT_NAME)
+            load_weights_file(self.network, weights, key="data.flow.weights", expected=CHECKPOINT_NAME)
+            self._weights_sha256 = file_sha256(Path(weights).expanduser())
 
     def settings(self) -> dict:
         return {"multiple": MULTIPLE, "resize": "bilinear", "div_flow": DIV_FLOW, "rgb_max": RGB_MAX}

@@ -34,7 +34,7 @@ import time
 import uuid
 from pathlib import Path
 
-from vipr.flow._hashing import file_sha256
+from vipr.core.files import file_sha256
 from vipr.core.files import TEMP_PREFIX, atomic_write_json
 
 logger = logging.getLogger(__name__)

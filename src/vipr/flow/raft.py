@@ -23,7 +23,8 @@ from torchvision.models.optical_flow import raft_large, raft_small
 
 from vipr.core.errors import ConfigError
 from vipr.flow.backend import TorchFlowBackend, state_dict_sha256
-from vipr.flow.weights import load_weights
+from vipr.core.files import file_sha256
+from vipr.core.weights import load_weights_file
 
 Variant = Literal["small", "large"]
 
@@ -75,7 +76,8 @@ class RaftBackend(TorchFlowBackend):
             raise ConfigError(f"{self.name} needs weights: the path of a local {_FILES[variant]} "
                               "(nothing is downloaded); use flow backend 'dis' to run without weights")
         else:
-            self._weights_sha256 = load_weights(self.network, weights, _FILES[variant])
+            load_weights_file(self.network, weights, key="data.flow.weights", expected=_FILES[variant])
+            self._weights_sha256 = file_sha256(Path(weights).expanduser())
 
     @property
     def name(self) -> str:  # type: ignore[override] - one class serves both registry names

@@ -1,13 +1,8 @@
 """How frames became each stage's input in training, so that inference prepares them identically.
 
-The APR's image size (``data.short_side``, ``data.crop``) and the RPR's flow section
-(``data.flow``: backend, weights, preprocessing, units) are DataModule settings, not model
-hyper-parameters. They are read, in this order, from
-
-1. the checkpoint: ``checkpoint["PoseDataModule"]["settings"]`` (written by
-   :meth:`vipr.data.datamodule.PoseDataModule.state_dict`), or
-2. the run folder's ``config.yaml`` beside ``checkpoints/`` (``runs/<name>/config.yaml``, the
-   fit's resolved config, DESIGN.md §5): ``data.init_args.{short_side, crop, flow}``.
+The APR's image size and crop and the RPR's flow (backend, weights, preprocessing, units) are
+recorded in their checkpoints (:mod:`vipr.stages.checkpoints`, ``vipr_data``); the PE's
+checkpoint records which APR and RPR checkpoints it was trained on.
 """
 
 from __future__ import annotations
@@ -16,11 +11,9 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
 from vipr.core.errors import ConfigError
 from vipr.flow.settings import FlowSettings
-from vipr.stages.checkpoints import read_checkpoint
+from vipr.stages import checkpoints
 
 
 @dataclass(frozen=True)
@@ -43,41 +36,25 @@ class InputSettings:
         return {"short_side": self.short_side, "crop": self.crop, "flow": dataclasses.asdict(self.flow)}
 
 
-def data_settings(checkpoint_path: str | Path, *, key: str) -> dict:
-    """``{"short_side", "crop", "flow", …}`` of the DataModule a stage checkpoint was trained with.
-
-    Raises:
-        ConfigError: neither the checkpoint nor its run folder's ``config.yaml`` records them.
-    """
-    path = Path(checkpoint_path).expanduser()
-    checkpoint = read_checkpoint(path, key=key)
-    stored = checkpoint.get("PoseDataModule", {}).get("settings")
-    if isinstance(stored, dict):
-        return stored
-    run_folder = path.parent.parent if path.parent.name == "checkpoints" else path.parent
-    config_path = run_folder / "config.yaml"
-    if not config_path.is_file():
-        raise ConfigError(f"{key} {path}: the checkpoint does not record its data settings and there is no "
-                          f"{config_path} (the run folder's config.yaml) to read them from")
-    try:
-        config = yaml.safe_load(config_path.read_text())
-        data = config["data"].get("init_args", config["data"])
-    except (yaml.YAMLError, KeyError, TypeError, AttributeError) as error:
-        raise ConfigError(f"{config_path}: expected a vipr run config with a data section ({error})") from None
-    return data
-
-
-def flow_settings(data: dict) -> FlowSettings:
-    """The ``data.flow`` section as :class:`FlowSettings` (None or missing: the defaults)."""
-    flow = data.get("flow") or {}
-    known = {field.name for field in dataclasses.fields(FlowSettings)}
-    return FlowSettings(**{name: value for name, value in flow.items() if name in known})
+def stage_settings(path: str | Path, stage: str, *, key: str) -> dict:
+    """The recorded input preparation of the ``stage`` checkpoint at ``path``."""
+    return checkpoints.data_settings(checkpoints.read_stage_checkpoint(path, stage, key=key), key=key, path=path)
 
 
 def input_settings(apr_checkpoint: str | Path, rpr_checkpoint: str | Path) -> InputSettings:
     """The APR's image settings and the RPR's flow settings of two stage checkpoints."""
-    apr = data_settings(apr_checkpoint, key="apr_checkpoint")
-    rpr = data_settings(rpr_checkpoint, key="rpr_checkpoint")
-    if "crop" not in apr:
-        raise ConfigError(f"apr_checkpoint {apr_checkpoint}: its data settings have no crop")
-    return InputSettings(short_side=apr.get("short_side"), crop=int(apr["crop"]), flow=flow_settings(rpr))
+    apr = stage_settings(apr_checkpoint, "apr", key="apr_checkpoint")
+    rpr = stage_settings(rpr_checkpoint, "rpr", key="rpr_checkpoint")
+    if rpr.get("flow") is None:
+        raise ConfigError(f"rpr_checkpoint {rpr_checkpoint}: a stage trained without zone features")
+    return InputSettings(short_side=apr.get("short_side"), crop=int(apr["crop"]), flow=FlowSettings(**rpr["flow"]))
+
+
+def pe_stage_checkpoints(pe_checkpoint: str | Path) -> tuple[str, str]:
+    """The APR and RPR checkpoints the PE at ``pe_checkpoint`` was trained on."""
+    settings = stage_settings(pe_checkpoint, "pe", key="pe_checkpoint")
+    apr, rpr = settings.get("apr_checkpoint"), settings.get("rpr_checkpoint")
+    if not apr or not rpr:
+        raise ConfigError(f"pe_checkpoint {pe_checkpoint}: it names no APR/RPR checkpoint; give --apr_checkpoint "
+                          "and --rpr_checkpoint")
+    return apr, rpr

@@ -36,9 +36,12 @@ from vipr.flow.backend import FlowBackend
 from vipr.flow.preprocessing import FlowPreprocessing
 from vipr.flow.zones import ZONES, zone_features
 from vipr.data.images import resized_rgb
-from vipr.inference.settings import InputSettings, input_settings
+from vipr.inference.settings import InputSettings, input_settings, pe_stage_checkpoints
 from vipr.inference.stages import EncoderStage, HeadsStage, PEStage, RPRStage
+from vipr.stages.apr import APRModule
 from vipr.stages.checkpoints import load_stage
+from vipr.stages.pe import PEModule
+from vipr.stages.rpr import RPRModule
 
 #: Frames between the newest frame and the frame whose pose is output (window t-1 … t+2).
 LATENCY_FRAMES = 2
@@ -101,19 +104,17 @@ class StreamingViPR:
     def from_checkpoints(cls, pe_checkpoint: str | Path, apr_checkpoint: str | Path | None = None,
                          rpr_checkpoint: str | Path | None = None, *, device: str | torch.device = "cpu",
                          flow_weights: str | None = None, overlap: bool = True) -> "StreamingViPR":
-        """Load the three stages; the APR and RPR paths default to the PE's ``apr_checkpoint`` and
-        ``rpr_checkpoint`` hyper-parameters (the checkpoints it was trained on).
+        """Load the three stages; the APR and RPR paths default to those the PE was trained on
+        (recorded in its checkpoint).
 
         ``flow_weights`` replaces the RPR run's flow weights path (a FlowNet2-S file that has moved).
         """
-        pe = load_stage(pe_checkpoint, "pe", key="--pe-checkpoint")
-        apr_checkpoint = apr_checkpoint or pe.hparams.get("apr_checkpoint")
-        rpr_checkpoint = rpr_checkpoint or pe.hparams.get("rpr_checkpoint")
-        if not apr_checkpoint or not rpr_checkpoint:
-            raise ConfigError(f"--pe-checkpoint {pe_checkpoint}: it names no APR/RPR checkpoint; "
-                              "give --apr-checkpoint and --rpr-checkpoint")
-        apr = load_stage(apr_checkpoint, "apr", key="apr_checkpoint")
-        rpr = load_stage(rpr_checkpoint, "rpr", key="rpr_checkpoint")
+        pe = load_stage(pe_checkpoint, PEModule, key="pe_checkpoint")
+        if apr_checkpoint is None or rpr_checkpoint is None:
+            trained_on = pe_stage_checkpoints(pe_checkpoint)
+            apr_checkpoint, rpr_checkpoint = apr_checkpoint or trained_on[0], rpr_checkpoint or trained_on[1]
+        apr = load_stage(apr_checkpoint, APRModule, key="apr_checkpoint")
+        rpr = load_stage(rpr_checkpoint, RPRModule, key="rpr_checkpoint")
         settings = input_settings(apr_checkpoint, rpr_checkpoint)
         if flow_weights is not None:
             settings = InputSettings(settings.short_side, settings.crop,

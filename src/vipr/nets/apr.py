@@ -17,47 +17,20 @@ from torch import nn
 from torchvision.models import googlenet
 
 from vipr.core.errors import ConfigError
+from vipr.core.weights import load_weights_file
 
 FEATURE_SIZE = 1024
 
 
 def load_googlenet_weights(network: nn.Module, path: str | Path) -> None:
-    """Load ImageNet GoogLeNet weights from a local file into ``network`` (no download).
+    """Load ImageNet GoogLeNet weights from a local file into ``network``.
 
-    Accepts torchvision's ``googlenet-*.pth`` (a plain state dict) or a dict holding one
-    under ``state_dict``. The classifier (``fc``) and auxiliary heads (``aux1``, ``aux2``) are
-    not used by the pose regressor and are ignored; every other key must be present with the
-    right shape.
-
-    Raises:
-        ConfigError: the file is missing, not a weights-only checkpoint, or does not fit.
+    Accepts torchvision's ``googlenet-*.pth`` (a plain state dict) or a dict holding one under
+    ``state_dict``. The classifier (``fc``) and auxiliary heads (``aux1``, ``aux2``) are not used
+    by the pose regressor; every other key must be present with the right shape.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"pretrained_backbone {path}: no such file (expected torchvision's googlenet-*.pth)")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # noqa: BLE001 - any unpickling failure means the same to the user
-        raise ConfigError(f"pretrained_backbone {path}: not a weights-only torch checkpoint ({error})") from None
-    if isinstance(state, dict) and isinstance(state.get("state_dict"), dict):
-        state = state["state_dict"]
-    if not isinstance(state, dict):
-        raise ConfigError(f"pretrained_backbone {path}: expected a state dict, got {type(state).__name__}")
-    state = {key.removeprefix("module."): value for key, value in state.items()
-             if not key.split(".")[0] in ("fc", "aux1", "aux2")}
-    expected = network.state_dict()
-    missing = sorted(set(expected) - set(state))
-    unexpected = sorted(set(state) - set(expected))
-    mismatched = [f"{key} {tuple(state[key].shape)} != {tuple(expected[key].shape)}"
-                  for key in expected.keys() & state.keys() if state[key].shape != expected[key].shape]
-    if missing or unexpected or mismatched:
-        details = "; ".join(
-            f"{label}: {', '.join(items[:3])}{' …' if len(items) > 3 else ''}"
-            for label, items in (("missing", missing), ("unexpected", unexpected), ("wrong shape", mismatched))
-            if items
-        )
-        raise ConfigError(f"pretrained_backbone {path}: does not fit torchvision's GoogLeNet ({details})")
-    network.load_state_dict(state, strict=True)
+    load_weights_file(network, path, key="model.pretrained_backbone",
+                      expected="torchvision's googlenet-*.pth", ignore=("fc", "aux1", "aux2"))
 
 
 class GoogLeNetEncoder(nn.Module):

@@ -13,8 +13,8 @@ another filesystem, as on most clusters: a job killed during that copy leaves a 
   good one survives until the next save; a ``last.ckpt`` that does not load falls back to it,
   with a warning;
 * refuses to save weights that are not finite (:class:`NonFiniteError`);
-* loads with ``torch.load(weights_only=True)`` only: a pickled payload is refused with a
-  :class:`~vipr.core.errors.ConfigError` naming the file, and nothing in it runs.
+* loads weights-only (:func:`vipr.core.weights.read_weights`): a pickled payload is refused with
+  a :class:`~vipr.core.errors.ConfigError` naming the file, and nothing in it runs.
 
 Temp names hold neither ``ckpt_`` nor ``.ckpt``: Lightning numbers SLURM checkpoints by parsing
 the digits of every file whose name contains ``ckpt_`` (``hpc_ckpt_<N>.ckpt``), and picks
@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import logging
 import os
-import pickle
 import shutil
 import time
 import uuid
@@ -37,6 +36,8 @@ from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
 
 from vipr.core.errors import ConfigError, ViprError
 from vipr.core.files import TEMP_PREFIX
+from vipr.core.weights import UnreadableWeights
+from vipr.stages.checkpoints import check_stage, read_checkpoint, stage_of_class
 
 logger = logging.getLogger(__name__)
 
@@ -51,10 +52,6 @@ STALE_TEMP_SECONDS = 600.0
 
 class NonFiniteError(ViprError):
     """A loss, gradient or weight is NaN or infinite (the CLI prints it and exits 2)."""
-
-
-class UnreadableCheckpoint(ConfigError):
-    """A checkpoint file that exists but does not load (cut short, garbled): not a refused pickle."""
 
 
 def non_finite_tensors(state_dict: dict[str, Any]) -> list[str]:
@@ -98,25 +95,6 @@ def clean_temp_files(folder: str | Path, min_age_seconds: float = STALE_TEMP_SEC
         except FileNotFoundError:
             pass
     return removed
-
-
-def load_weights_only(path: str | Path, map_location: Any = "cpu") -> dict:
-    """``torch.load(path, weights_only=True)``; ConfigError naming ``path`` when it is missing,
-    pickled or unreadable."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"ckpt_path {path}: no such checkpoint file")
-    try:
-        checkpoint = torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as error:
-        first_line = (str(error).strip().splitlines() or ["unpickling refused"])[0]
-        raise ConfigError(f"ckpt_path {path}: refused, not a weights-only checkpoint ({first_line})") from None
-    except (RuntimeError, EOFError, OSError, ValueError) as error:
-        raise UnreadableCheckpoint(f"ckpt_path {path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
-    if not isinstance(checkpoint, dict):
-        raise ConfigError(f"ckpt_path {path}: not a Lightning checkpoint (a {type(checkpoint).__name__}, "
-                          "expected a dict with a state_dict)")
-    return checkpoint
 
 
 class AtomicCheckpointIO(CheckpointIO):
@@ -175,14 +153,14 @@ class AtomicCheckpointIO(CheckpointIO):
         path = Path(path)
         location = map_location if map_location is not None else "cpu"
         try:
-            return load_weights_only(path, location)
-        except UnreadableCheckpoint as error:
+            return read_checkpoint(path, key="ckpt_path", map_location=location)
+        except UnreadableWeights as error:
             # Only a damaged file falls back; a pickled one is refused, never worked around.
             backup = backup_path(path)
             if not backup.is_file():
                 raise
             logger.warning("%s; loading the previous checkpoint %s instead", error, backup)
-            return load_weights_only(backup, location)
+            return read_checkpoint(backup, key="ckpt_path", map_location=location)
 
     def remove_checkpoint(self, path) -> None:
         for candidate in (Path(path), backup_path(path)):
@@ -237,19 +215,7 @@ def check_checkpoint_stage(ckpt_path: str | Path, model_config) -> None:
     ``model_config`` is the ``model`` section of the parsed config (``class_path`` + ``init_args``);
     a model class without a ``stage`` (not a vipr stage) is not checked beyond the load.
     """
-    import importlib
-
-    checkpoint = load_weights_only(ckpt_path)
-    class_path = model_config.get("class_path") if model_config is not None else None
-    if not class_path:
-        return
-    module_name, _, class_name = class_path.rpartition(".")
-    try:
-        stage = getattr(getattr(importlib.import_module(module_name), class_name), "stage", "")
-    except (ImportError, AttributeError):
-        return  # jsonargparse reports a bad class_path itself
-    found = checkpoint.get("vipr_stage")
-    if stage and found != stage:
-        origin = f"of the {found} stage" if found else "of no vipr stage"
-        raise ConfigError(f"ckpt_path {ckpt_path}: a checkpoint {origin}, expected one of the {stage} stage "
-                          "(each stage resumes only from its own run folder)")
+    checkpoint = read_checkpoint(ckpt_path, key="ckpt_path")
+    stage = stage_of_class(model_config.get("class_path") if model_config is not None else None)
+    if stage:
+        check_stage(checkpoint, stage, key="ckpt_path", path=ckpt_path)

@@ -1,155 +1,176 @@
 """``vipr pipeline``: the main job, from images to the paper's Table 1.
 
-A pipeline config (``configs/quickstart.yaml``) names the dataset (generated with ``vipr synth``
-when missing), an output folder and the stages, each a list of ``vipr fit`` configs::
+A pipeline config is the ``--config`` of this command (``configs/quickstart.yaml``)::
 
     name: quickstart
     out: runs/quickstart
-    data: {root: data/quickstart, preset: quickstart, seed: 0}
-    stages:
-      apr: [configs/apr_quickstart.yaml]
-      rpr: [configs/rpr_quickstart.yaml]
-      pe: [configs/pe_quickstart.yaml]          # needs apr and rpr
-      posenet: [configs/posenet_quickstart.yaml]
-      fusion_ekf: []                            # the classical EKF fusion of the apr and rpr runs
-    arguments: {pe: [--model.init_args.remedy, noise]}   # optional extra arguments per stage
+    dataset: datasets/quickstart.yaml      # shared by every stage (root, sizes, flow, split)
+    preset: quickstart                     # vipr synth generates the dataset when it is missing
+    stages: pipelines/quickstart.yaml      # the stage plan: each stage's vipr fit configs
+
+and the stage plan (``configs/pipelines/quickstart.yaml``) gives each stage its ``configs`` (paths
+relative to the plan) and optional extra ``arguments``::
+
+    apr: {configs: [../apr_quickstart.yaml]}
+    pe_no_remedy: {configs: [../pe_quickstart.yaml], arguments: [--data.init_args.remedy, none]}
+    fusion_ekf: true                       # the classical EKF fusion of the apr and rpr runs
 
 Every stage runs ``vipr fit`` then ``vipr test`` into its own run folder ``<out>/<stage>``, with
-``--trainer.default_root_dir`` and ``--data.init_args.root`` set by the pipeline (and, for the
-stages that build on others, ``--model.init_args.apr_checkpoint``/``rpr_checkpoint``). A stage is
-finished when its ``done.json`` is there (written atomically after its test); a rerun skips it.
-A stage with a checkpoint but no ``done.json`` was interrupted: its fit resumes from
-``checkpoints/last.ckpt``. ``--redo STAGE`` trains a stage (and the stages built on it) again.
-Finally ``<out>/report.json``, ``report.md``, the plots and the TUM trajectories are written
-(:mod:`vipr.runs.report`).
+the pipeline's dataset section (written to ``<out>/dataset.yaml``) and, for the stages that build
+on others, the APR and RPR checkpoints. Dotted options this command does not know
+(``--trainer.max_epochs 2``) go to every stage. A stage is finished when its ``done.json`` is
+there (written atomically after its test); a rerun skips it. A stage with a checkpoint but no
+``done.json`` was interrupted: its fit resumes from ``checkpoints/last.ckpt``. ``--redo STAGE``
+trains a stage (and the stages built on it) again. Finally ``<out>/report.json``, ``report.md``,
+the plots and the TUM trajectories are written (:mod:`vipr.runs.report`).
 """
 
 from __future__ import annotations
 
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-from vipr.core.errors import ConfigError, TrainingInterrupted, ViprError
-from vipr.core.files import atomic_write_json
+import yaml
+from jsonargparse.typing import Path_fr
 
-# Stages that start from the APR and RPR checkpoints.
-DEPENDENT = ("pe", "pe_no_remedy", "e2e")
-# Stages that are no training run: the classical fusion of the tested APR and RPR runs
-# (vipr.baselines.fusion, an extended Kalman filter); their config list is empty.
-CLASSICAL = ("fusion_ekf",)
-KNOWN_KEYS = {"name", "out", "data", "stages", "arguments"}
+from vipr.core.errors import ConfigError, TrainingInterrupted
+from vipr.core.files import atomic_write_json, atomic_write_text
+from vipr.data.settings import DatasetSettings
 
 
 @dataclass
-class PipelineConfig:
+class StagePlan:
+    """One stage of a pipeline: its ``vipr fit`` configs and extra arguments."""
+
+    configs: list[Path_fr]
+    arguments: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Stages:
+    """The stages a pipeline runs (paper Table 1 and the project's extra rows).
+
+    Attributes:
+        apr, rpr: the two stages everything else builds on.
+        pe, pe_no_remedy, e2e: trained from the APR and RPR checkpoints.
+        posenet, apr_lstm: the baselines of Table 1.
+        fusion_ekf: the classical EKF fusion of the tested APR and RPR runs.
+    """
+
+    apr: StagePlan | None = None
+    rpr: StagePlan | None = None
+    pe: StagePlan | None = None
+    pe_no_remedy: StagePlan | None = None
+    e2e: StagePlan | None = None
+    posenet: StagePlan | None = None
+    apr_lstm: StagePlan | None = None
+    fusion_ekf: bool = False
+
+    def planned(self) -> dict[str, StagePlan | None]:
+        """The stages to run, in order: APR and RPR, the stages built on them, the baselines
+        (``fusion_ekf`` has no plan: None)."""
+        order = ("apr", "rpr", "pe", "pe_no_remedy", "e2e", "fusion_ekf", "posenet", "apr_lstm")
+        return {name: getattr(self, name) if name != "fusion_ekf" else None for name in order
+                if (self.fusion_ekf if name == "fusion_ekf" else getattr(self, name) is not None)}
+
+
+# Where each stage built on the APR and RPR takes their checkpoints.
+STAGE_INPUTS = {"pe": "data", "pe_no_remedy": "data", "e2e": "model"}
+BUILT_ON_STAGES = (*STAGE_INPUTS, "fusion_ekf")
+
+
+def declare(parser) -> None:
+    """The options of ``vipr pipeline`` (a pipeline config is a ``--config`` of them)."""
+    parser.add_argument("--name", type=str | None, default=None, help="the report's title (default: the config's name)")
+    parser.add_argument("--out", type=str | None, default=None, help="output folder (default: runs/<name>)")
+    parser.add_argument("--dataset", type=DatasetSettings, default=DatasetSettings(),
+                        help="the dataset section every stage uses (a file of configs/datasets/, or --dataset.root …)")
+    parser.add_argument("--preset", type=str | None, default=None,
+                        help="generate the dataset with this vipr synth preset when dataset.root is missing")
+    parser.add_argument("--seed", type=int, default=0, help="vipr synth's seed for the generated dataset")
+    parser.add_argument("--stages", type=Stages, default=Stages(), help="the stage plan (a file of configs/pipelines/)")
+    parser.add_argument("--redo", type=list[str], default=[], help="stages to train again although they finished, "
+                                                                    "e.g. --redo '[pe]'")
+
+
+@dataclass
+class Pipeline:
     name: str
     out: Path
-    root: Path
+    dataset: DatasetSettings
     preset: str | None
     seed: int
-    stages: dict[str, list[str]]
-    arguments: dict[str, list[str]] = field(default_factory=dict)
+    stages: dict[str, StagePlan | None]
+    overrides: list[str]
+
+    def stage_arguments(self, stage: str) -> list[str]:
+        plan = self.stages[stage]
+        arguments = [argument for config in plan.configs for argument in ("--config", str(Path(config.absolute).resolve()))]
+        arguments += ["--dataset", str(self.out / "dataset.yaml"), "--trainer.default_root_dir", str(self.out / stage)]
+        section = STAGE_INPUTS.get(stage)
+        if section is not None:
+            for source in ("apr", "rpr"):
+                arguments += [f"--{section}.init_args.{source}_checkpoint",
+                              str(self.out / source / "checkpoints" / "last.ckpt")]
+        return arguments + list(plan.arguments) + self.overrides
 
 
-def read_config(path: str | Path) -> PipelineConfig:
-    """Read and check a pipeline YAML; every error names the file and the key."""
-    from omegaconf import OmegaConf
-
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"pipeline config {path}: no such file")
-    try:
-        values = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
-    except Exception as error:  # OmegaConf raises several types for malformed YAML
-        raise ConfigError(f"pipeline config {path}: not valid YAML ({error})") from None
-    if not isinstance(values, dict):
-        raise ConfigError(f"pipeline config {path}: expected a mapping at the top level")
-    unknown = set(values) - KNOWN_KEYS
-    if unknown:
-        raise ConfigError(f"pipeline config {path}: unknown key(s) {sorted(unknown)}; expected {sorted(KNOWN_KEYS)}")
-    data = values.get("data") or {}
-    if not isinstance(data, dict) or "root" not in data:
-        raise ConfigError(f"pipeline config {path}: key 'data.root' is required (the dataset folder)")
-    stages = values.get("stages")
-    if not isinstance(stages, dict) or not stages:
-        raise ConfigError(f"pipeline config {path}: key 'stages' must map stage names to lists of configs")
-    for stage, configs in stages.items():
-        if not isinstance(configs, list) or not all(isinstance(item, str) for item in configs):
-            raise ConfigError(f"pipeline config {path}: stages.{stage} must be a list of config files")
-        if (stage in CLASSICAL) != (not configs):
-            raise ConfigError(f"pipeline config {path}: stages.{stage} must be "
-                              + ("[] (it trains nothing)" if stage in CLASSICAL else "a non-empty list of config files"))
-        for config in configs:
-            if not Path(config).is_file():
-                raise ConfigError(f"pipeline config {path}: stages.{stage}: {config}: no such file")
-    for stage in stages:
-        if stage in DEPENDENT + CLASSICAL and not {"apr", "rpr"} <= set(stages):
-            raise ConfigError(f"pipeline config {path}: stage {stage} needs the stages apr and rpr")
-    arguments = values.get("arguments") or {}
-    for stage, items in arguments.items():
-        if stage not in stages or not isinstance(items, list):
-            raise ConfigError(f"pipeline config {path}: arguments.{stage} must be a list for a stage in 'stages'")
-    return PipelineConfig(
-        name=str(values.get("name") or path.stem), out=Path(values.get("out") or f"runs/{path.stem}"),
-        root=Path(data["root"]), preset=data.get("preset"), seed=int(data.get("seed", 0)),
-        stages=stages, arguments={stage: [str(item) for item in items] for stage, items in arguments.items()},
-    )
-
-
-def ordered_stages(stages: dict) -> list[str]:
-    """APR and RPR first, the stages built on them next, then the baselines, in config order."""
-    first = [stage for stage in ("apr", "rpr") if stage in stages]
-    dependent = [stage for stage in stages if stage in DEPENDENT + CLASSICAL]
-    return first + dependent + [stage for stage in stages if stage not in first and stage not in dependent]
+def pipeline_from_options(options, overrides: list[str]) -> Path:
+    """Check the parsed options and run the pipeline."""
+    planned = options.stages.planned()
+    if not planned:
+        raise ConfigError("vipr pipeline: no stages (give --config with a `stages` plan, e.g. configs/quickstart.yaml)")
+    if not options.dataset.root:
+        raise ConfigError("vipr pipeline: dataset.root is not set (give a dataset section or --dataset.root DIR)")
+    for stage in planned:
+        if stage in BUILT_ON_STAGES and not {"apr", "rpr"} <= set(planned):
+            raise ConfigError(f"vipr pipeline: stage {stage} needs the stages apr and rpr")
+    for stage in options.redo:
+        if stage not in planned:
+            raise ConfigError(f"--redo {stage}: not a stage of this pipeline (stages: {', '.join(planned)})")
+    name = options.name or "pipeline"
+    pipeline = Pipeline(name=name, out=Path(options.out or f"runs/{name}"), dataset=options.dataset,
+                        preset=options.preset, seed=options.seed, stages=planned, overrides=overrides)
+    return run(pipeline, list(options.redo))
 
 
 def run_cli(arguments: list[str]) -> None:
-    """One ``vipr`` command in this process; a non-zero status stops the pipeline."""
+    """One ``vipr fit|test`` in this process; its error (or a stop by a signal) stops the pipeline."""
     import warnings
 
     import torch
 
-    from vipr.orchestration.cli import main
+    from vipr.orchestration.lightning_cli import run_lightning_cli
+    from vipr.orchestration.parsing import check_config_files
 
     threads = torch.get_num_threads()
+    check_config_files(arguments)
     try:
         with warnings.catch_warnings():
             # Lightning warns that `args` came from Python while sys.argv holds the pipeline's own.
             warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
-            status = main(arguments)
+            run_lightning_cli(arguments)
+    except TrainingInterrupted as error:
+        # Stopped by a signal after writing last.ckpt (vipr.callbacks.ResumeCheckpoint).
+        raise TrainingInterrupted(f"{error} (the same vipr pipeline command resumes the stage)",
+                                  error.signal_number) from None
     finally:
         # A stage may lower the thread count for its small networks (StageModule.cpu_threads).
         torch.set_num_threads(threads)
-    if status > 128:
-        # Stopped by a signal after writing last.ckpt (vipr.callbacks.ResumeCheckpoint).
-        raise TrainingInterrupted(f"`vipr {' '.join(arguments)}` was stopped; the same vipr pipeline command "
-                                  "resumes it", status - 128)
-    if status != 0:
-        raise ViprError(f"`vipr {' '.join(arguments)}` failed (exit status {status})")
 
 
-def stage_arguments(config: PipelineConfig, stage: str) -> list[str]:
-    folder = config.out / stage
-    arguments = [argument for item in config.stages[stage] for argument in ("--config", item)]
-    arguments += ["--trainer.default_root_dir", str(folder), "--data.init_args.root", str(config.root)]
-    if stage in DEPENDENT:
-        arguments += ["--model.init_args.apr_checkpoint", str(config.out / "apr" / "checkpoints" / "last.ckpt"),
-                      "--model.init_args.rpr_checkpoint", str(config.out / "rpr" / "checkpoints" / "last.ckpt")]
-    return arguments + config.arguments.get(stage, [])
-
-
-def run_stage(config: PipelineConfig, stage: str) -> str:
+def run_stage(pipeline: Pipeline, stage: str) -> str:
     """Fit (or resume) and test one stage; returns what was done."""
-    folder = config.out / stage
-    if stage in CLASSICAL:
+    folder = pipeline.out / stage
+    if stage == "fusion_ekf":
         from vipr.baselines.fusion import fuse_runs
 
-        fuse_runs(config.out / "apr", config.out / "rpr", folder, data=str(config.root))
+        fuse_runs(pipeline.out / "apr", pipeline.out / "rpr", folder, dataset=pipeline.dataset.identity())
         atomic_write_json(folder / "done.json", {"stage": stage, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
         return "fused"
-    arguments = stage_arguments(config, stage)
+    arguments = pipeline.stage_arguments(stage)
     checkpoint = folder / "checkpoints" / "last.ckpt"
     resume = checkpoint.is_file()
     run_cli(["fit", *arguments, *(["--ckpt_path", str(checkpoint)] if resume else [])])
@@ -158,59 +179,44 @@ def run_stage(config: PipelineConfig, stage: str) -> str:
     return "resumed" if resume else "trained"
 
 
-def pipeline(config: str, redo: list[str] | None = None) -> Path:
-    """Run the main job: data, every stage's fit and test, then the report.
+def dataset_yaml(dataset: DatasetSettings) -> str:
+    values = asdict(dataset)
+    return yaml.safe_dump({key: values[key] for key in (item.name for item in fields(DatasetSettings))}, sort_keys=False)
 
-    Args:
-        config: a pipeline YAML (configs/quickstart.yaml).
-        redo: stages to train again although they finished (the stages built on them follow).
-    """
-    settings = read_config(config)
-    redo = list(redo or [])
-    for stage in redo:
-        if stage not in settings.stages:
-            raise ConfigError(f"--redo {stage}: not a stage of {config} (stages: {', '.join(settings.stages)})")
+
+def run(pipeline: Pipeline, redo: list[str]) -> Path:
+    """Data, every stage's fit and test, then the report."""
     if {"apr", "rpr"} & set(redo):
-        redo += [stage for stage in settings.stages if stage in DEPENDENT + CLASSICAL]
+        redo += [stage for stage in pipeline.stages if stage in BUILT_ON_STAGES]
     started = time.monotonic()
 
     def say(message: str) -> None:
         print(f"[vipr pipeline {time.monotonic() - started:6.0f} s] {message}", flush=True)
 
-    if not settings.root.is_dir():
-        if not settings.preset:
-            raise ConfigError(f"data.root {settings.root}: no such folder, and no data.preset to generate it")
-        say(f"generating the {settings.preset} data in {settings.root}")
+    root = Path(pipeline.dataset.root)
+    if not root.is_dir():
+        if not pipeline.preset:
+            raise ConfigError(f"dataset.root {root}: no such folder, and no preset to generate it")
+        say(f"generating the {pipeline.preset} data in {root}")
         from vipr.synth import synth
 
-        synth(preset=settings.preset, out=str(settings.root), seed=settings.seed)
-    stages = ordered_stages(settings.stages)
+        synth(preset=pipeline.preset, out=str(root), seed=pipeline.seed)
+    atomic_write_text(pipeline.out / "dataset.yaml", dataset_yaml(pipeline.dataset))
+    stages = list(pipeline.stages)
     for index, stage in enumerate(stages, 1):
-        folder = settings.out / stage
+        folder = pipeline.out / stage
         if stage in redo and folder.exists():
             shutil.rmtree(folder)
         if (folder / "done.json").is_file():
-            say(f"[{index}/{len(stages)}] {stage}: finished earlier, skipped ({folder}; --redo {stage} to retrain)")
+            say(f"[{index}/{len(stages)}] {stage}: finished earlier, skipped ({folder}; --redo '[{stage}]' to retrain)")
             continue
         say(f"[{index}/{len(stages)}] {stage}: fit and test in {folder}")
-        done = run_stage(settings, stage)
+        done = run_stage(pipeline, stage)
         say(f"[{index}/{len(stages)}] {stage}: {done}{'' if done == 'fused' else ' and tested'}")
     from vipr.runs.report import build_report, markdown
 
-    result = build_report([settings.out / stage for stage in stages], settings.out, data=str(settings.root),
-                          dataset=settings.name)
+    result = build_report([pipeline.out / stage for stage in stages], pipeline.out,
+                          dataset=pipeline.dataset.identity(), name=pipeline.name)
     print(markdown(result), end="", flush=True)
-    say(f"report: {settings.out / 'report.md'} (and report.json, plots, trajectories/*.tum)")
-    return settings.out
-
-
-def command(args: list[str]) -> None:
-    """``vipr pipeline --config FILE [--redo STAGE …]``."""
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="vipr pipeline", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--config", required=True, help="pipeline YAML, e.g. configs/quickstart.yaml")
-    parser.add_argument("--redo", nargs="+", default=[], metavar="STAGE",
-                        help="train these stages again although they finished")
-    options = parser.parse_args(args)
-    pipeline(options.config, options.redo)
+    say(f"report: {pipeline.out / 'report.md'} (and report.json, plots, trajectories/*.tum)")
+    return pipeline.out

@@ -1,9 +1,9 @@
 """``vipr sweep``: grid searches (e.g. over β₂ of the RPR or α₃ of the PE), one run folder per point.
 
-A sweep file names the base configs and the grid::
+A sweep file is the ``--config`` of this command; it names the base configs and the grid::
 
-    # configs/sweep_beta2.yaml
-    configs: [rpr_quickstart.yaml]          # --config files, relative to this file (or absolute)
+    # configs/sweeps/beta2.yaml
+    configs: [../rpr_quickstart.yaml]       # --config files, relative to this file (or absolute)
     grid:                                   # every combination (cartesian product) is a point
       model.init_args.beta: [1, 10, 100]
     metric: val/displacement_median_m       # what `--report` ranks by
@@ -23,8 +23,10 @@ Conventions:
   (``checkpoints/last.ckpt``, or Lightning's ``hpc_ckpt_N.ckpt`` after SIGUSR1 and requeue on
   SLURM; see :func:`vipr.orchestration.checkpoint_io.resolve_ckpt_path`) or starts fresh when it has none.
   Finished points are skipped.
-* ``<out>/sweep.yaml`` is the sweep file as resolved (absolute config paths); ``--report``
-  reads it, so a report needs only the folder.
+* ``<out>/sweep.yaml`` is the sweep file as resolved (absolute config paths, the command line's
+  extra options in ``args``); ``--report`` reads it, so a report needs only the folder.
+* Dotted options the command does not know (``--dataset.root DIR``, ``--trainer.max_epochs 3``)
+  go to every point's ``vipr fit`` and ``vipr test``.
 * Every point runs with ``WANDB_RUN_GROUP`` set to the sweep's name (``name:``, or the sweep
   file's name without ``sweep_`` and ``.yaml``: ``beta2``) and ``WANDB_NAME`` to the point's name: one wandb group per sweep.
 
@@ -36,7 +38,6 @@ the task (``--requeue``), and the requeued task resumes from it.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import itertools
 import json
@@ -48,15 +49,17 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import yaml
+from jsonargparse import ActionYesNo
+from jsonargparse.typing import Path_fr
 
 from vipr.core.errors import ConfigError, ViprError
 from vipr.core.files import atomic_write_text
 
 DONE = "done"
 SWEEP_FILE = "sweep.yaml"
-KEYS = {"name", "configs", "grid", "metric", "mode", "test", "args", "slurm"}
 
 
 @dataclass(frozen=True)
@@ -71,7 +74,7 @@ class Point:
 
 @dataclass
 class Sweep:
-    """A validated sweep file (see the module docstring for the keys)."""
+    """A sweep (see the module docstring for the keys)."""
 
     name: str
     configs: list[Path]
@@ -83,67 +86,27 @@ class Sweep:
     slurm: list[str] = field(default_factory=list)
 
     @classmethod
-    def load(cls, path: str | Path) -> "Sweep":
-        """Read and check a sweep file; a problem raises ConfigError naming the file and key."""
-        path = Path(path)
-        try:
-            content = yaml.safe_load(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"sweep file {path}: no such file") from None
-        except yaml.YAMLError as error:
-            raise ConfigError(f"sweep file {path}: not valid YAML ({str(error).splitlines()[0]})") from None
-        if not isinstance(content, dict):
-            raise ConfigError(f"sweep file {path}: expected a mapping with keys configs, grid, metric")
-        unknown = sorted(set(content) - KEYS)
-        if unknown:
-            raise ConfigError(f"sweep file {path}: unknown key {unknown[0]!r}; expected some of {', '.join(sorted(KEYS))}")
-
-        def problem(key: str, expected: str) -> ConfigError:
-            return ConfigError(f"sweep file {path}: {key}: expected {expected}, got {content.get(key)!r}")
-
-        for key in ("configs", "grid", "metric"):
-            if key not in content:
-                raise ConfigError(f"sweep file {path}: missing key {key!r}")
-        configs = content["configs"]
-        if isinstance(configs, str):
-            configs = [configs]
-        if not isinstance(configs, list) or not configs or not all(isinstance(item, str) for item in configs):
-            raise problem("configs", "a non-empty list of config files")
-        resolved = []
-        for item in configs:
-            config = Path(item).expanduser()
-            config = config if config.is_absolute() else (path.parent / config)
-            if not config.is_file():
-                raise ConfigError(f"sweep file {path}: configs: {item!r}: no such file ({config})")
-            resolved.append(config.resolve())
-        grid = content["grid"]
-        if not isinstance(grid, dict) or not grid:
-            raise problem("grid", "a mapping of config keys to lists of values")
-        for key, values in grid.items():
-            if not isinstance(key, str) or not key or key.startswith("-"):
-                raise ConfigError(f"sweep file {path}: grid: key {key!r}: expected a config key such as "
-                                  "model.init_args.beta")
+    def from_options(cls, options, source: str) -> "Sweep":
+        """A checked sweep from parsed options; ``source`` (the sweep file) names it in errors."""
+        if not options.configs:
+            raise ConfigError(f"sweep {source}: configs: expected a non-empty list of config files")
+        if not options.grid:
+            raise ConfigError(f"sweep {source}: grid: expected a mapping of config keys to lists of values")
+        for key, values in options.grid.items():
+            if not key or key.startswith("-"):
+                raise ConfigError(f"sweep {source}: grid: key {key!r}: expected a config key such as model.init_args.beta")
             if not isinstance(values, list) or not values:
-                raise ConfigError(f"sweep file {path}: grid.{key}: expected a non-empty list of values, got {values!r}")
+                raise ConfigError(f"sweep {source}: grid.{key}: expected a non-empty list of values, got {values!r}")
             if len({json.dumps(value, sort_keys=True) for value in values}) != len(values):
-                raise ConfigError(f"sweep file {path}: grid.{key}: values repeat: {values!r}")
-        if not isinstance(content["metric"], str) or not content["metric"]:
-            raise problem("metric", "a logged metric such as val/displacement_median_m")
-        mode = content.get("mode", "min")
-        if mode not in ("min", "max"):
-            raise problem("mode", "min or max")
-        test = content.get("test", False)
-        if not isinstance(test, bool):
-            raise problem("test", "true or false")
-        for key in ("args", "slurm"):
-            value = content.get(key, [])
-            if not isinstance(value, list) or not all(isinstance(item, str) for item in value):
-                raise problem(key, "a list of strings")
-        name = content.get("name", path.stem.removeprefix("sweep_"))
-        if not isinstance(name, str) or not name or "/" in name:
-            raise problem("name", "a name without '/'")
-        return cls(name=name, configs=resolved, grid=grid, metric=content["metric"], mode=mode, test=test,
-                   args=list(content.get("args", [])), slurm=list(content.get("slurm", [])))
+                raise ConfigError(f"sweep {source}: grid.{key}: values repeat: {values!r}")
+        if not options.metric:
+            raise ConfigError(f"sweep {source}: metric: expected a logged metric such as val/displacement_median_m")
+        name = options.name or Path(source).stem.removeprefix("sweep_")
+        if "/" in name:
+            raise ConfigError(f"sweep {source}: name: expected a name without '/', got {name!r}")
+        return cls(name=name, configs=[Path(config.absolute).resolve() for config in options.configs], grid=dict(options.grid),
+                   metric=options.metric, mode=options.mode, test=options.test, args=list(options.args),
+                   slurm=list(options.slurm))
 
     def to_yaml(self) -> str:
         return yaml.safe_dump({"name": self.name, "configs": [str(config) for config in self.configs],
@@ -173,6 +136,45 @@ class Sweep:
 
     def test_command(self, point: Point, run: Path) -> list[str]:
         return ["vipr", "test", *self.arguments(point, run), f"--ckpt_path={run / 'checkpoints' / 'last.ckpt'}"]
+
+
+def declare_sweep_file(parser) -> None:
+    """The keys of a sweep file (options of ``vipr sweep``)."""
+    parser.add_argument("--name", type=str | None, default=None,
+                        help="the sweep's name (wandb group); default: the sweep file's name")
+    parser.add_argument("--configs", type=list[Path_fr], default=[],
+                        help="the points' --config files, relative to the sweep file")
+    parser.add_argument("--grid", type=dict[str, list], default={},
+                        help="config keys and their values; every combination is a point")
+    parser.add_argument("--metric", type=str, default="", help="what --report ranks by, e.g. val/displacement_median_m")
+    parser.add_argument("--mode", type=Literal["min", "max"], default="min", help="min or max of the metric is best")
+    parser.add_argument("--test", action=ActionYesNo, default=False, help="also `vipr test` each point after its fit")
+    parser.add_argument("--args", type=list[str], default=[], help="extra arguments of every point's fit and test")
+    parser.add_argument("--slurm", type=list[str], default=[], help="extra #SBATCH options (--launcher slurm)")
+
+
+def declare(parser) -> None:
+    """The options of ``vipr sweep``: a sweep file's keys, and how to run it."""
+    declare_sweep_file(parser)
+    parser.add_argument("--launcher", type=Literal["local", "slurm"], default="local",
+                        help="local: the points one after another; slurm: one sbatch job array")
+    parser.add_argument("--out", type=str | None, default=None, help="the sweep folder: one run folder per point "
+                                                                     "(default: runs/sweep-<name>)")
+    parser.add_argument("--submit", action=ActionYesNo, default=False, help="slurm: submit the job array with sbatch")
+    parser.add_argument("--dry_run", action=ActionYesNo, default=False, help="print what would run (slurm: the script)")
+    parser.add_argument("--report", type=str | None, default=None,
+                        help="tabulate the validation metrics of the sweep folder REPORT and stop")
+
+
+def load_sweep(path: Path) -> Sweep:
+    """A sweep file (e.g. a sweep folder's resolved sweep.yaml), parsed as ``vipr sweep --config`` parses it."""
+    from vipr.orchestration.parsing import tool_parser
+
+    if not path.is_file():
+        raise ConfigError(f"sweep file {path}: no such file")
+    parser = tool_parser("vipr sweep", "a sweep file")
+    declare_sweep_file(parser)
+    return Sweep.from_options(parser.instantiate_classes(parser.parse_args(["--config", str(path)])), str(path))
 
 
 def format_value(value) -> str:
@@ -308,7 +310,7 @@ def report(out: Path) -> str:
     sweep_file = out / SWEEP_FILE
     if not sweep_file.is_file():
         raise ConfigError(f"--report {out}: no {SWEEP_FILE} there (not a sweep folder; launch one with --out {out})")
-    sweep = Sweep.load(sweep_file)
+    sweep = load_sweep(sweep_file)
     rows = []
     for point in sweep.points():
         run = out / point.name
@@ -331,22 +333,14 @@ def report(out: Path) -> str:
 
 
 # -- command ---------------------------------------------------------------------------------
-def sweep(args: list[str]) -> None:
-    """``vipr sweep``: parse the arguments and launch, print or report a grid search."""
-    parser = argparse.ArgumentParser(prog="vipr sweep", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--config", help="the sweep file (configs, grid, metric)")
-    parser.add_argument("--launcher", choices=["local", "slurm"], default="local")
-    parser.add_argument("--out", help="the sweep folder: one run folder per grid point")
-    parser.add_argument("--submit", action="store_true", help="slurm: submit the job array with sbatch")
-    parser.add_argument("--dry-run", action="store_true", help="print what would run (slurm: the script)")
-    parser.add_argument("--report", metavar="DIR", help="tabulate the sweep folder DIR's validation metrics")
-    options = parser.parse_args(args)
+def sweep_from_options(options, overrides: list[str]) -> None:
+    """``vipr sweep``: launch, print or report a grid search."""
     if options.report:
         print(report(Path(options.report)))
         return
-    if not options.config:
-        raise ConfigError("vipr sweep: give --config SWEEP.yaml (or --report DIR)")
-    sweep_spec = Sweep.load(options.config)
+    source = str(options.config[0]) if getattr(options, "config", None) else "(command line)"
+    sweep_spec = Sweep.from_options(options, source)
+    sweep_spec.args += overrides
     out = Path(options.out or Path("runs") / f"sweep-{sweep_spec.name}")
     if options.dry_run:
         if options.launcher == "slurm":
@@ -363,5 +357,4 @@ def sweep(args: list[str]) -> None:
     print(f"sweep {sweep_spec.name}: {time.monotonic() - started:.0f} s")
     print(report(out))
     if failed:
-        raise ViprError(f"{failed} grid point(s) failed; rerun `vipr sweep --config {options.config} --out {out}` "
-                          "to resume them")
+        raise ViprError(f"{failed} grid point(s) failed; run the same vipr sweep command again to resume them")

@@ -10,14 +10,16 @@ from __future__ import annotations
 from typing import Literal
 
 import torch
+from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import nn
 
-from vipr.data.statistics import TrainingStatistics
 from vipr.core.errors import ConfigError
-from vipr.stages.metrics import PoseEvaluation
 from vipr.core.geometry import pose_loss
-from vipr.stages.base import AbsolutePoseStage
+from vipr.data.settings import StageInputs
+from vipr.data.statistics import TrainingStatistics
 from vipr.nets.apr import AbsolutePoseNet
+from vipr.stages.base import NOT_HYPERPARAMETERS, AbsolutePoseStage, encoder_and_rest
+from vipr.stages.metrics import PoseEvaluation
 
 STAGE = "apr"
 # Window index of frame t (the window is t-1, t, t+1, t+2): the frame every stage reports.
@@ -36,11 +38,13 @@ class APRModule(AbsolutePoseStage):
         pretrained_backbone: local path to ImageNet GoogLeNet weights (torchvision's
             ``googlenet-*.pth``); never downloaded. None trains from scratch.
         alpha, beta: loss weights α₁, β₁ of ``α‖p̂−p‖₂ + β‖q̂−q/‖q‖‖₂`` (paper: 1 and 30).
-        learning_rate, weight_decay: Adam's.
-        backbone_learning_rate: Adam learning rate of the GoogLeNet encoder; None for
-            ``learning_rate`` (a smaller one suits ImageNet weights).
+        learning_rate: of the heads (and the LSTM).
+        backbone_learning_rate: of the GoogLeNet encoder; None for ``learning_rate`` (a smaller
+            one suits ImageNet weights).
         batchnorm_batches: training batches over which the encoder's batch-norm statistics are
             re-estimated with the epoch's final weights before each validation (0: off).
+        optimizer, lr_scheduler: the optimiser class and its other arguments (Adam by default),
+            and an optional learning-rate scheduler.
     """
 
     stage = STAGE
@@ -56,14 +60,15 @@ class APRModule(AbsolutePoseStage):
         alpha: float = 1.0,
         beta: float = 30.0,
         learning_rate: float = 1e-4,
-        weight_decay: float = 0.0,
         backbone_learning_rate: float | None = None,
         batchnorm_batches: int = 8,
+        optimizer: OptimizerCallable = torch.optim.Adam,
+        lr_scheduler: LRSchedulerCallable | None = None,
     ):
-        super().__init__()
+        super().__init__(optimizer, lr_scheduler)
         if frames not in (1, 3):
             raise ConfigError(f"model.frames must be 1 (PoseNet) or 3 (APR), got {frames}")
-        self.save_hyperparameters()
+        self.save_hyperparameters(ignore=NOT_HYPERPARAMETERS)
         self.network = AbsolutePoseNet(frames=frames, head_width=head_width, dropout=dropout, temporal=temporal,
                                        lstm_hidden=lstm_hidden, pretrained_backbone=pretrained_backbone)
         # Normalisation travels in the checkpoint, so later stages and test runs use exactly
@@ -80,6 +85,10 @@ class APRModule(AbsolutePoseStage):
     def window_frames(self) -> list[int]:
         return [CENTRE] if self.hparams.frames == 1 else [CENTRE - 1, CENTRE, CENTRE + 1]
 
+    @property
+    def inputs(self) -> StageInputs:
+        return StageInputs(image_frames=tuple(self.window_frames))
+
     def set_statistics(self, statistics: TrainingStatistics) -> None:
         self.image_mean.copy_(torch.tensor(statistics.image_mean))
         self.image_std.copy_(torch.tensor(statistics.image_std))
@@ -91,9 +100,6 @@ class APRModule(AbsolutePoseStage):
         datamodule = getattr(self.trainer, "datamodule", None)
         if not bool(self.has_statistics) and getattr(datamodule, "statistics", None) is not None:
             self.set_statistics(datamodule.statistics)
-        if getattr(datamodule, "image_frames", self.window_frames) != self.window_frames:
-            raise ConfigError(f"data.image_frames is {datamodule.image_frames} but model.frames={self.hparams.frames} "
-                              f"needs {self.window_frames}")
 
     def on_fit_start(self) -> None:
         self._take_statistics()
@@ -163,12 +169,8 @@ class APRModule(AbsolutePoseStage):
             return "posenet"
         return "apr_lstm" if self.hparams.temporal == "lstm" else "apr"
 
-    def configure_optimizers(self):
-        backbone = list(self.network.encoder.parameters())
-        backbone_ids = {id(parameter) for parameter in backbone}
-        rest = [parameter for parameter in self.parameters() if id(parameter) not in backbone_ids]
-        backbone_lr = self.hparams.backbone_learning_rate or self.hparams.learning_rate
-        return torch.optim.Adam(
-            [{"params": backbone, "lr": backbone_lr}, {"params": rest, "lr": self.hparams.learning_rate}],
-            weight_decay=self.hparams.weight_decay,
-        )
+    def parameter_groups(self) -> list[dict]:
+        """The encoder at ``backbone_learning_rate``, the heads (and LSTM) at ``learning_rate``."""
+        return encoder_and_rest(self, self.network.encoder, self.hparams.backbone_learning_rate or self.hparams.learning_rate,
+                                self.hparams.learning_rate)
+

@@ -1,8 +1,15 @@
-"""What every stage's LightningModule shares: evaluation bookkeeping and the stage tag.
+"""What every stage's LightningModule shares: its tag and inputs, optimiser wiring, evaluation loops,
+and what it writes into its checkpoints.
 
-A subclass sets ``stage`` (``"apr"``, ``"rpr"``, …), creates ``self.evaluation`` (a
-:class:`~vipr.stages.metrics.PoseEvaluation` or subclass) and implements ``_evaluate(batch, prefix)``
-plus the epoch-end hooks that log and write its metrics.
+A subclass sets ``stage`` (``"apr"``, ``"rpr"``, …) and ``inputs`` (what its DataModule must
+load, :class:`~vipr.data.datamodule.StageInputs`), creates ``self.evaluation`` (a
+:class:`~vipr.stages.metrics.PoseEvaluation` or subclass) and implements
+``_evaluate(batch, prefix)`` plus the epoch-end hooks that log and write its metrics.
+
+Optimiser and learning-rate scheduler are injected the LightningCLI way (``model.optimizer``,
+``model.lr_scheduler``: a class path and its arguments in YAML, Adam and none by default);
+:meth:`StageModule.parameter_groups` gives each group its learning rate (the APR's encoder may
+learn slower than its heads).
 """
 
 from __future__ import annotations
@@ -12,23 +19,50 @@ import random
 import numpy as np
 import torch
 from lightning.pytorch import LightningModule
+from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 
-from vipr.core.errors import ConfigError
 from vipr.core.geometry import position_error
+from vipr.data.settings import StageInputs
+from vipr.stages import checkpoints
+
+# Lightning would store the optimiser's and scheduler's classes in the checkpoint, which a
+# weights-only load refuses; the run's config.yaml records them.
+NOT_HYPERPARAMETERS = ("optimizer", "lr_scheduler")
 
 
 class StageModule(LightningModule):
     stage: str = ""
+    inputs = StageInputs()
     # Intra-op threads when training on the CPU; None leaves torch's default (one per core).
-    # The RPR and PE networks are so small that more threads cost more than they save: a PE
-    # step took 19 ms with one thread and 265 ms with two on a busy 2-core machine.
+    # The RPR and PE networks are so small that a second thread costs more in synchronisation
+    # than it saves (README, "Training a stage").
     cpu_threads: int | None = None
+
+    def __init__(self, optimizer: OptimizerCallable = torch.optim.Adam, lr_scheduler: LRSchedulerCallable | None = None):
+        super().__init__()
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = lr_scheduler
 
     def setup(self, stage: str) -> None:
         trainer = self._trainer
         if self.cpu_threads and trainer is not None and trainer.strategy.root_device.type == "cpu":
             torch.set_num_threads(self.cpu_threads)
 
+    # -- optimisation ----------------------------------------------------------------------
+    def parameter_groups(self) -> list[dict]:
+        """Parameter groups with their learning rates; one group at ``learning_rate`` by default."""
+        return [{"params": list(self.parameters()), "lr": self.hparams.learning_rate}]
+
+    def configure_optimizers(self):
+        optimizer = self.optimizer_factory(self.parameter_groups())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer)
+        # A scheduler that steps per batch says so with an `interval` attribute.
+        return {"optimizer": optimizer,
+                "lr_scheduler": {"scheduler": scheduler, "interval": getattr(scheduler, "interval", "epoch")}}
+
+    # -- evaluation ------------------------------------------------------------------------
     def _evaluate(self, batch: dict, prefix: str) -> None:
         raise NotImplementedError
 
@@ -44,40 +78,40 @@ class StageModule(LightningModule):
     def test_step(self, batch: dict, batch_index: int) -> None:
         self._evaluate(batch, "test")
 
+    def artifact_extra(self) -> dict:
+        """What ``metrics.json`` records besides the errors: the stage and its dataset."""
+        datamodule = getattr(self.trainer, "datamodule", None)
+        dataset = datamodule.dataset_identity() if hasattr(datamodule, "dataset_identity") else None
+        return {"stage": self.stage, "dataset": dataset}
+
+    # -- checkpoints -----------------------------------------------------------------------
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        # Lets a later stage (and a resume) tell which stage wrote a checkpoint.
-        checkpoint["vipr_stage"] = self.stage
+        # Lets a later stage (and a resume) tell which stage wrote a checkpoint, and prepare its
+        # inputs as this stage's were (vipr.stages.checkpoints).
+        checkpoint[checkpoints.STAGE] = self.stage
+        datamodule = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
+        if hasattr(datamodule, "settings"):
+            checkpoint[checkpoints.DATA] = datamodule.settings()
         # Random states, so that a resumed run draws the augmentation and dropout numbers the
         # uninterrupted run would have drawn (plain tensors and lists: weights_only loads them).
-        checkpoint["vipr_rng"] = rng_state()
-        # The module's own generators too (e.g. the PE's input noise).
-        checkpoint["vipr_rng"]["module"] = {name: value.get_state() for name, value in vars(self).items()
-                                            if isinstance(value, torch.Generator)}
+        checkpoint[checkpoints.RNG] = rng_state()
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         # Every ckpt_path Lightning loads passes here, including the SLURM hpc checkpoint it picks
         # by itself: a stage never resumes from (or tests) another stage's weights.
-        found = checkpoint.get("vipr_stage")
-        if found != self.stage:
-            trainer = self._trainer
-            path = getattr(trainer, "ckpt_path", None) if trainer is not None else None
-            origin = f"of the {found} stage" if found else "of no vipr stage"
-            raise ConfigError(f"ckpt_path {path or '(checkpoint)'}: a checkpoint {origin}, expected one of the "
-                              f"{self.stage} stage (each stage resumes only from its own run folder)")
         trainer = self._trainer
-        if "vipr_rng" in checkpoint and trainer is not None and trainer.state.fn == "fit":
-            set_rng_state(checkpoint["vipr_rng"])
-            for name, state in checkpoint["vipr_rng"].get("module", {}).items():
-                if isinstance(getattr(self, name, None), torch.Generator):
-                    getattr(self, name).set_state(state)
+        path = getattr(trainer, "ckpt_path", None) if trainer is not None else None
+        checkpoints.check_stage(checkpoint, self.stage, key="ckpt_path", path=path or "(checkpoint)")
+        if checkpoints.RNG in checkpoint and trainer is not None and trainer.state.fn == "fit":
+            set_rng_state(checkpoint[checkpoints.RNG])
 
 
 class AbsolutePoseStage(StageModule):
     """A stage whose output is the absolute pose of frame t (APR, PE, E2E).
 
     Its validation logs the median errors; its test writes ``metrics.json`` and
-    ``predictions/test.csv`` (DESIGN.md §5) with ``method`` (the report's column) and
-    :meth:`test_extra`.
+    ``predictions/test.csv`` (docs/design.md, "Run folders") with ``method`` (the report's
+    column) and :meth:`test_extra`.
     """
 
     method: str = ""
@@ -103,10 +137,18 @@ class AbsolutePoseStage(StageModule):
             self.log("val/orientation_median_deg", summary["orientation_median_deg"], prog_bar=True)
 
     def on_test_epoch_end(self) -> None:
-        extra = {"stage": self.stage, "method": self.method, **self.test_extra()}
+        extra = {**self.artifact_extra(), "method": self.method, **self.test_extra()}
         metrics = self.evaluation.write(self.trainer.default_root_dir, "test", extra)
         self.log("test/position_median_m", metrics["position_median_m"])
         self.log("test/orientation_median_deg", metrics["orientation_median_deg"])
+
+
+def encoder_and_rest(module: torch.nn.Module, encoder: torch.nn.Module, encoder_lr: float, rest_lr: float) -> list[dict]:
+    """Two parameter groups: ``encoder``'s parameters, and the rest of ``module``'s."""
+    backbone = list(encoder.parameters())
+    backbone_ids = {id(parameter) for parameter in backbone}
+    rest = [parameter for parameter in module.parameters() if id(parameter) not in backbone_ids]
+    return [{"params": backbone, "lr": encoder_lr}, {"params": rest, "lr": rest_lr}]
 
 
 def rng_state() -> dict:

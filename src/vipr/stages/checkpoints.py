@@ -1,90 +1,114 @@
-"""Loading a trained stage from its checkpoint: safely, and only the stage that was asked for.
+"""Stage checkpoints: what one stage hands the next (docs/design.md, "Stage checkpoints").
 
-Every stage checkpoint records the stage that wrote it (``checkpoint["vipr_stage"]``, see
-:class:`~vipr.stages.base.StageModule`). A later stage (PE, E2E, streaming inference) loads its
-inputs through :func:`load_stage`, which reads with ``torch.load(weights_only=True)`` (tensors and
-plain containers only: a pickled payload is refused, nothing in it runs) and refuses a checkpoint
-of another stage with an error that names the file and both stages.
+A stage checkpoint (``runs/<name>/checkpoints/last.ckpt``) is a Lightning checkpoint with three
+entries of vipr's own, written by :meth:`vipr.stages.base.StageModule.on_save_checkpoint`:
+
+* ``vipr_stage``: the stage that wrote it (``apr``, ``rpr``, ``pe``, ``e2e``);
+* ``vipr_data``: how the stage's inputs were prepared (its DataModule's ``settings()``: dataset,
+  image sizes and crop, flow backend and preprocessing), so that a later stage (the PE, the E2E
+  variant, the EKF baseline, streaming inference) prepares frames exactly as training did;
+* ``vipr_rng``: the random states, for an exact resume.
+
+This module is the one place that reads them: every checkpoint is read weights-only
+(:func:`vipr.core.weights.read_weights`), and a checkpoint of another stage is refused with an
+error that names the file and both stages.
 """
 
 from __future__ import annotations
 
-import pickle
+import importlib
 from pathlib import Path
-
-import torch
+from typing import Any
 
 from vipr.core.errors import ConfigError
+from vipr.core.weights import read_weights
+
+STAGE = "vipr_stage"
+DATA = "vipr_data"
+RNG = "vipr_rng"
+# Where checkpoints written before vipr_data kept the settings: the DataModule's state_dict.
+LEGACY_DATA = "PoseDataModule"
 
 
-def stage_classes() -> dict[str, type]:
-    """Stage name → LightningModule class (imported here to keep ``vipr --help`` light)."""
-    from vipr.stages.apr import APRModule
-    from vipr.stages.rpr import RPRModule
-
-    classes = {"apr": APRModule, "rpr": RPRModule}
-    try:
-        from vipr.stages.pe import PEModule
-        classes["pe"] = PEModule
-    except ImportError:  # pragma: no cover - the PE module imports the two above
-        pass
-    try:
-        from vipr.stages.e2e import E2EModule
-        classes["e2e"] = E2EModule
-    except ImportError:  # pragma: no cover
-        pass
-    return classes
-
-
-def read_checkpoint(path: str | Path, *, key: str = "checkpoint") -> dict:
-    """``torch.load(path, weights_only=True)`` with errors that name ``key`` and the file."""
-    path = Path(path).expanduser()
-    if not path.is_file():
-        raise ConfigError(f"{key} {path}: no such file")
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as error:
-        first_line = str(error).strip().splitlines()[0] if str(error).strip() else "unpickling refused"
-        raise ConfigError(f"{key} {path}: refused, not a plain-tensor checkpoint ({first_line})") from None
-    except (RuntimeError, EOFError, OSError, ValueError) as error:
-        raise ConfigError(f"{key} {path}: not a readable checkpoint ({error})") from None
+def read_checkpoint(path: str | Path, *, key: str = "ckpt_path", map_location: Any = "cpu") -> dict:
+    """A Lightning checkpoint read weights-only; ConfigError naming ``key`` and the file otherwise."""
+    checkpoint = read_weights(path, key=key, expected="a checkpoint written by vipr fit", map_location=map_location)
     if not isinstance(checkpoint, dict) or "state_dict" not in checkpoint:
         raise ConfigError(f"{key} {path}: not a Lightning checkpoint (no state_dict)")
     return checkpoint
 
 
-def read_stage_checkpoint(path: str | Path, stage: str, *, key: str = "checkpoint") -> dict:
-    """:func:`read_checkpoint`, refusing a checkpoint that another stage wrote."""
-    checkpoint = read_checkpoint(path, key=key)
-    found = checkpoint.get("vipr_stage")
+def check_stage(checkpoint: dict, stage: str, *, key: str, path: str | Path) -> None:
+    """ConfigError unless ``checkpoint`` was written by ``stage``."""
+    found = checkpoint.get(STAGE)
     if found != stage:
-        written_by = f"the {found} stage" if found else "no vipr stage"
-        raise ConfigError(f"{key} {path}: a checkpoint of {written_by}, expected one of the {stage} stage")
+        origin = f"of the {found} stage" if found else "of no vipr stage"
+        raise ConfigError(f"{key} {path}: a checkpoint {origin}, expected one of the {stage} stage "
+                          "(each stage resumes from, and builds on, its own run folder only)")
+
+
+def read_stage_checkpoint(path: str | Path, stage: str, *, key: str) -> dict:
+    """:func:`read_checkpoint`, refusing another stage's checkpoint and naming the command that makes a missing one."""
+    if not Path(path).expanduser().is_file():
+        raise ConfigError(missing_checkpoint_message(key, path, stage))
+    checkpoint = read_checkpoint(path, key=key)
+    check_stage(checkpoint, stage, key=key, path=path)
     return checkpoint
 
 
-def load_stage(path: str | Path, stage: str, *, key: str = "checkpoint", map_location: str | torch.device = "cpu"):
-    """The ``stage`` LightningModule stored at ``path``, in eval mode.
+def stage_of_class(class_path: str | None) -> str | None:
+    """The ``stage`` of the model class a config names (None: not a vipr stage, or unknown)."""
+    if not class_path:
+        return None
+    module_name, _, class_name = class_path.rpartition(".")
+    try:
+        return getattr(getattr(importlib.import_module(module_name), class_name), "stage", None) or None
+    except (ImportError, AttributeError, ValueError):
+        return None  # jsonargparse reports a bad class_path itself
+
+
+def data_settings(checkpoint: dict, *, key: str, path: str | Path) -> dict:
+    """How the stage that wrote ``checkpoint`` prepared its inputs (see the module docstring)."""
+    settings = checkpoint.get(DATA) or checkpoint.get(LEGACY_DATA, {}).get("settings")
+    if not isinstance(settings, dict):
+        raise ConfigError(f"{key} {path}: the checkpoint does not record how its inputs were prepared "
+                          "(written by an older vipr); train that stage again with `vipr fit`")
+    return settings
+
+
+def missing_checkpoint_message(key: str, path: str | Path, stage: str) -> str:
+    """The error for a stage checkpoint that does not exist yet, naming the command that makes it."""
+    path = Path(path)
+    run = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+    family = run.parent.name or "quickstart"
+    return (f"{key} {path}: no such file; train the {stage.upper()} first, e.g. "
+            f"`vipr fit --config configs/{stage}_{family}.yaml` (its run folder is {run})")
+
+
+def load_stage(path: str | Path, module_class: type, *, key: str, map_location: Any = "cpu"):
+    """The trained stage stored at ``path``: a ``module_class`` LightningModule in eval mode.
 
     Args:
-        path: a checkpoint written by ``vipr fit`` (``runs/<name>/checkpoints/last.ckpt``).
-        stage: the stage it must be: ``apr``, ``rpr``, ``pe`` or ``e2e``.
-        key: the config key the path came from, for error messages (``model.apr_checkpoint``).
+        path: a checkpoint written by ``vipr fit`` of that stage.
+        module_class: the stage's LightningModule class (its ``stage`` attribute is checked).
+        key: the option the path came from, for error messages (``data.apr_checkpoint``).
 
     Raises:
-        ConfigError: a missing or unreadable file, a pickled payload, or another stage's checkpoint.
+        ConfigError: a missing or unreadable file, a pickled payload, another stage's checkpoint,
+            or weights that do not fit.
     """
-    checkpoint = read_stage_checkpoint(path, stage, key=key)
-    module_class = stage_classes()[stage]
-    # LightningCLI adds bookkeeping keys such as ``_class_path``; they are not init arguments.
-    hyper_parameters = {name: value for name, value in checkpoint.get("hyper_parameters", {}).items()
-                        if not name.startswith("_")}
-    if "pretrained_backbone" in hyper_parameters:
+    checkpoint = read_stage_checkpoint(path, module_class.stage, key=key)
+    # LightningCLI adds bookkeeping keys such as ``_class_path``; the optimizer and scheduler
+    # are stored as their configs, and a loaded stage only runs forward.
+    arguments = {name: value for name, value in checkpoint.get("hyper_parameters", {}).items()
+                 if not name.startswith("_") and name not in ("optimizer", "lr_scheduler")}
+    if "pretrained_backbone" in arguments:
         # The trained weights come from the checkpoint; the ImageNet file may be gone by now.
-        hyper_parameters["pretrained_backbone"] = None
-    module = module_class(**hyper_parameters)
+        arguments["pretrained_backbone"] = None
+    module = module_class(**arguments)
     missing, unexpected = module.load_state_dict(checkpoint["state_dict"], strict=False)
     if missing or unexpected:
-        raise ConfigError(f"{key} {path}: weights do not match the {stage} network "
+        raise ConfigError(f"{key} {path}: weights do not fit the {module_class.stage} network "
                           f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
     return module.to(map_location).eval()
+

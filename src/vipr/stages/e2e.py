@@ -15,13 +15,17 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 
 from vipr.core.errors import ConfigError
-from vipr.stages.metrics import PoseEvaluation
 from vipr.core.geometry import pose_loss
-from vipr.stages.pe import missing_checkpoint_message
-from vipr.stages.base import AbsolutePoseStage
+from vipr.data.settings import StageInputs
 from vipr.nets.e2e import EndToEndPoseNet
+from vipr.stages import checkpoints
+from vipr.stages.apr import APRModule
+from vipr.stages.base import NOT_HYPERPARAMETERS, AbsolutePoseStage, encoder_and_rest
+from vipr.stages.metrics import PoseEvaluation
+from vipr.stages.rpr import RPRModule
 
 STAGE = "e2e"
 CENTRE = 1
@@ -35,14 +39,17 @@ class E2EModule(AbsolutePoseStage):
         apr_checkpoint, rpr_checkpoint: the stage checkpoints it starts from.
         head_width, dropout, rpr_hidden, rpr_layers: widths; must match the stage checkpoints.
         alpha, beta: loss weights on the poses of t-1, t, t+1 (as the APR's α₁, β₁).
-        learning_rate: Adam learning rate of the heads and the RPR LSTM.
+        learning_rate: of the heads and the RPR LSTM.
         backbone_learning_rate: of the GoogLeNet encoder (smaller: it is already trained).
         imagenet_input: the encoder applies torchvision's ImageNet input transform (set from
             the APR checkpoint on initialisation).
+        optimizer, lr_scheduler: the optimiser class and its other arguments (Adam by default),
+            and an optional learning-rate scheduler.
     """
 
     stage = STAGE
     method = "e2e"
+    inputs = StageInputs(image_frames=(0, 1, 2), zones=True)
 
     def __init__(
         self,
@@ -56,11 +63,12 @@ class E2EModule(AbsolutePoseStage):
         beta: float = 30.0,
         learning_rate: float = 1e-4,
         backbone_learning_rate: float = 1e-5,
-        weight_decay: float = 0.0,
         imagenet_input: bool = False,
+        optimizer: OptimizerCallable = torch.optim.Adam,
+        lr_scheduler: LRSchedulerCallable | None = None,
     ):
-        super().__init__()
-        self.save_hyperparameters()
+        super().__init__(optimizer, lr_scheduler)
+        self.save_hyperparameters(ignore=NOT_HYPERPARAMETERS)
         self.network = EndToEndPoseNet(head_width=head_width, dropout=dropout, rpr_hidden=rpr_hidden,
                                        rpr_layers=rpr_layers)
         self.network.encoder.network.transform_input = imagenet_input
@@ -71,24 +79,17 @@ class E2EModule(AbsolutePoseStage):
         self.evaluation = PoseEvaluation()
 
     def _checkpoint(self, stage: str) -> Path:
-        key, path = f"model.{stage}_checkpoint", self.hparams[f"{stage}_checkpoint"]
-        if not Path(path).expanduser().is_file():
-            raise ConfigError(missing_checkpoint_message(key, path, stage))
-        return Path(path).expanduser()
+        return Path(self.hparams[f"{stage}_checkpoint"]).expanduser()
 
     def _check_data(self, datamodule) -> None:
-        from vipr.stages.checkpoints import read_stage_checkpoint
-        from vipr.data.stage_inputs import stage_data_settings
-
         ours = datamodule.settings()
         for stage, keys in (("apr", ("image_frames", "short_side", "crop")), ("rpr", ("flow",))):
-            path = self._checkpoint(stage)
-            theirs = stage_data_settings(read_stage_checkpoint(path, stage, key=f"model.{stage}_checkpoint"), path,
-                                         f"model.{stage}_checkpoint")
-            for key in keys:
-                if ours[key] != theirs[key]:
-                    raise ConfigError(f"data.init_args.{key} is {ours[key]!r} but the {stage.upper()} at {path} "
-                                      f"was trained with {theirs[key]!r}; the E2E variant needs the same")
+            key, path = f"model.{stage}_checkpoint", self._checkpoint(stage)
+            theirs = checkpoints.data_settings(checkpoints.read_stage_checkpoint(path, stage, key=key), key=key, path=path)
+            for name in keys:
+                if ours[name] != theirs[name]:
+                    raise ConfigError(f"dataset.{name} is {ours[name]!r} but the {stage.upper()} at {path} "
+                                      f"was trained with {theirs[name]!r}; the E2E variant needs the same")
 
     def setup(self, stage: str) -> None:
         super().setup(stage)
@@ -98,10 +99,8 @@ class E2EModule(AbsolutePoseStage):
         self._check_data(datamodule)
         if bool(self.initialised):
             return
-        from vipr.stages.checkpoints import load_stage
-
-        apr = load_stage(self._checkpoint("apr"), "apr", key="model.apr_checkpoint")
-        rpr = load_stage(self._checkpoint("rpr"), "rpr", key="model.rpr_checkpoint")
+        apr = checkpoints.load_stage(self._checkpoint("apr"), APRModule, key="model.apr_checkpoint")
+        rpr = checkpoints.load_stage(self._checkpoint("rpr"), RPRModule, key="model.rpr_checkpoint")
         if apr.hparams.frames != 3 or apr.hparams.temporal != "none":
             raise ConfigError(f"model.apr_checkpoint {self.hparams.apr_checkpoint}: the E2E variant starts from "
                               "the 3-frame APR without LSTM")
@@ -136,10 +135,7 @@ class E2EModule(AbsolutePoseStage):
         self.evaluation.update(batch["sequence"], batch["start"] + CENTRE, p_hat[:, CENTRE], q_hat[:, CENTRE],
                                p[:, CENTRE], q[:, CENTRE])
 
-    def configure_optimizers(self):
-        backbone = list(self.network.encoder.parameters())
-        backbone_ids = {id(parameter) for parameter in backbone}
-        rest = [parameter for parameter in self.parameters() if id(parameter) not in backbone_ids]
-        return torch.optim.Adam([{"params": backbone, "lr": self.hparams.backbone_learning_rate},
-                                 {"params": rest, "lr": self.hparams.learning_rate}],
-                                weight_decay=self.hparams.weight_decay)
+    def parameter_groups(self) -> list[dict]:
+        """The encoder at ``backbone_learning_rate``, the rest at ``learning_rate``."""
+        return encoder_and_rest(self, self.network.encoder, self.hparams.backbone_learning_rate,
+                                self.hparams.learning_rate)

@@ -14,6 +14,8 @@ from pathlib import Path
 import torch
 
 from vipr.core.geometry import median_summary, orientation_error_deg, position_error, quaternion_hemisphere, quaternion_normalize
+
+AXES = ("x", "y", "z")
 from vipr.core.files import atomic_write_json, atomic_write_text
 
 class PoseEvaluation:
@@ -114,3 +116,37 @@ class PoseEvaluation:
             atomic_write_text(run_dir / "predictions" / f"{split}.csv", csv_text)
             atomic_write_json(run_dir / "metrics.json", metrics)
         return metrics
+
+
+class RelativeEvaluation(PoseEvaluation):
+    """Per-pair relative pose errors: per-axis and Euclidean displacement (m), rotation (deg).
+
+    Rows are pairs frame n → n+1: ``update`` takes n as the frame, Δp as the position and Δq as
+    the quaternion.
+    """
+
+    columns = ("sequence", "frame", "dx", "dy", "dz", "dqw", "dqx", "dqy", "dqz")
+
+    def summary(self) -> dict:
+        self.gather()
+        predicted, truth = torch.cat(self.predicted), torch.cat(self.truth)
+        axis_errors = (predicted[:, :3] - truth[:, :3]).abs()
+        displacement = axis_errors.norm(dim=-1)
+        rotation = orientation_error_deg(predicted[:, 3:], truth[:, 3:])
+        summary = median_summary(displacement, rotation, self.sequences)
+        result = {
+            # The relative stage's errors are per pair, not per absolute pose: renamed so that
+            # nobody reads them as absolute localisation errors.
+            "displacement_median_m": summary["position_median_m"],
+            "rotation_median_deg": summary["orientation_median_deg"],
+            "displacement_axis_median_m": {axis: float(torch.quantile(axis_errors[:, i], 0.5))
+                                           for i, axis in enumerate(AXES)},
+            "displacement_true_median_m": float(torch.quantile(truth[:, :3].norm(dim=-1), 0.5)),
+            "pairs": summary["frames"],
+            "sequences": {
+                name: {"displacement_median_m": values["position_median_m"],
+                       "rotation_median_deg": values["orientation_median_deg"], "pairs": values["frames"]}
+                for name, values in summary["sequences"].items()
+            },
+        }
+        return result

@@ -8,53 +8,20 @@ Targets are the relative poses of the window's three pairs, each in the first ca
 from __future__ import annotations
 
 import torch
+from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 
-from vipr.stages.metrics import PoseEvaluation
-from vipr.core.geometry import median_summary, orientation_error_deg, pose_loss, relative_pose
-from vipr.stages.base import StageModule
+from vipr.core.geometry import pose_loss, relative_pose
+from vipr.data.settings import StageInputs
 from vipr.nets.rpr import RelativePoseNet
+from vipr.stages.base import NOT_HYPERPARAMETERS, StageModule
+from vipr.stages.metrics import RelativeEvaluation
 
 STAGE = "rpr"
-AXES = ("x", "y", "z")
 
 
 def window_relative_poses(positions: torch.Tensor, quaternions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Relative poses of consecutive frames: ``(B, 4, 3), (B, 4, 4)`` → ``Δp (B, 3, 3)``, ``Δq (B, 3, 4)``."""
     return relative_pose(positions[:, :-1], quaternions[:, :-1], positions[:, 1:], quaternions[:, 1:])
-
-
-class RelativeEvaluation(PoseEvaluation):
-    """Per-pair relative pose errors: per-axis and Euclidean displacement (m), rotation (deg).
-
-    Rows are pairs frame n → n+1: ``update`` takes n as the frame, Δp as the position and Δq as
-    the quaternion.
-    """
-
-    columns = ("sequence", "frame", "dx", "dy", "dz", "dqw", "dqx", "dqy", "dqz")
-
-    def summary(self) -> dict:
-        self.gather()
-        predicted, truth = torch.cat(self.predicted), torch.cat(self.truth)
-        axis_errors = (predicted[:, :3] - truth[:, :3]).abs()
-        displacement = axis_errors.norm(dim=-1)
-        rotation = orientation_error_deg(predicted[:, 3:], truth[:, 3:])
-        summary = median_summary(displacement, rotation, self.sequences)
-        result = {
-            # The relative stage's errors are per pair, not per absolute pose: renamed so that
-            # nobody reads them as absolute localisation errors.
-            "displacement_median_m": summary["position_median_m"],
-            "rotation_median_deg": summary["orientation_median_deg"],
-            "displacement_axis_median_m": {axis: float(torch.quantile(axis_errors[:, i], 0.5))
-                                           for i, axis in enumerate(AXES)},
-            "displacement_true_median_m": float(torch.quantile(truth[:, :3].norm(dim=-1), 0.5)),
-            "pairs": summary["frames"],
-            "sequences": {
-                name: {"displacement_median_m": values["position_median_m"],
-                       "rotation_median_deg": values["orientation_median_deg"], "pairs": values["frames"]}
-                for name, values in summary["sequences"].items()
-            },
-        }
-        return result
 
 
 class RPRModule(StageModule):
@@ -65,10 +32,13 @@ class RPRModule(StageModule):
         alpha, beta: α₂, β₂ of the loss (paper: α₂ = 1; β₂ grid-searched).
         input_scale: zone features (pixels) are multiplied by this before the LSTMs, to bring
             them near unit range.
-        learning_rate, weight_decay: Adam's.
+        learning_rate: the optimiser's learning rate.
+        optimizer, lr_scheduler: the optimiser class and its other arguments (Adam by default),
+            and an optional learning-rate scheduler.
     """
 
     stage = STAGE
+    inputs = StageInputs(zones=True)
     cpu_threads = 1
 
     def __init__(
@@ -81,10 +51,11 @@ class RPRModule(StageModule):
         beta: float = 10.0,
         input_scale: float = 0.1,
         learning_rate: float = 1e-3,
-        weight_decay: float = 0.0,
+        optimizer: OptimizerCallable = torch.optim.Adam,
+        lr_scheduler: LRSchedulerCallable | None = None,
     ):
-        super().__init__()
-        self.save_hyperparameters()
+        super().__init__(optimizer, lr_scheduler)
+        self.save_hyperparameters(ignore=NOT_HYPERPARAMETERS)
         self.network = RelativePoseNet(hidden=hidden, layers=layers, fc_hidden=fc_hidden, dropout=dropout)
         self.evaluation = RelativeEvaluation()
 
@@ -118,12 +89,8 @@ class RPRModule(StageModule):
             self.log("val/rotation_median_deg", summary["rotation_median_deg"], prog_bar=True)
 
     def on_test_epoch_end(self) -> None:
-        summary = self.evaluation.write(self.trainer.default_root_dir, "test", {"stage": STAGE, "method": "rpr"})
+        summary = self.evaluation.write(self.trainer.default_root_dir, "test", {**self.artifact_extra(), "method": "rpr"})
         self.log("test/displacement_median_m", summary["displacement_median_m"])
         self.log("test/rotation_median_deg", summary["rotation_median_deg"])
         for axis, value in summary["displacement_axis_median_m"].items():
             self.log(f"test/displacement_{axis}_median_m", value)
-
-    def configure_optimizers(self):
-        return torch.optim.Adam(self.parameters(), lr=self.hparams.learning_rate,
-                                weight_decay=self.hparams.weight_decay)

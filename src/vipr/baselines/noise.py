@@ -1,0 +1,169 @@
+"""The classical fusion's error model: how wrong the APR's and RPR's poses are, measured on held-out frames.
+
+* APR (absolute) errors of neighbouring frames are strongly correlated (nearly the same image),
+  which a filter that assumes white measurement noise would average away far too optimistically.
+  They are modelled as an AR(1) part ``b`` (coefficient φ, a fraction ``a`` of the variance) plus
+  a white part (``1 − a``): the classical shaping-filter (state augmentation) treatment of
+  coloured noise.
+* RPR (relative) errors are the process noise: per camera axis for Δp, isotropic for the
+  rotation, about their mean on the validation pairs (a constant odometry bias integrates
+  linearly, which the random-walk model cannot absorb, so it is removed before fusing).
+
+Pure torch (float64), no Lightning; rotations through :mod:`vipr.core.geometry`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+
+from vipr.core.errors import ConfigError, DataError
+from vipr.core.geometry import so3_log
+
+# AR(1) coefficients are capped below 1: an error that never decays is a bias, which a
+# stationary model describes as φ → 1 with a vanishing innovation.
+MAX_CORRELATION = 0.98
+
+
+@dataclass
+class NoiseModel:
+    """Standard deviations of the APR's and RPR's errors, and the APR errors' correlation.
+
+    Attributes:
+        absolute_position_std: APR position error per world axis (m), ``[x, y, z]`` (estimated:
+            the same for all three, see :func:`noise_from_residuals`).
+        absolute_rotation_std: APR rotation error per rotation-vector component (rad).
+        position_correlation, rotation_correlation: φ, the AR(1) coefficient of the correlated
+            part of the APR's position / rotation errors from frame to frame (0: white).
+        position_correlated_fraction, rotation_correlated_fraction: ``a``, the share of the
+            error variance in the correlated part (the rest is white).
+        relative_position_std: RPR Δp error per camera axis (m), ``[x, y, z]``.
+        relative_rotation_std: RPR Δq error per rotation-vector component (rad).
+        relative_position_bias, relative_rotation_bias: the RPR's mean Δp error (m, camera axes)
+            and mean rotation error (rotation vector, rad, ``log(ΔR_trueᵀ ΔR̂)``) on the validation
+            pairs, subtracted from every relative pose before fusing; the two ``*_std`` are the
+            spread about these means.
+        source: where the figures come from (e.g. ``validation windows of runs/x/apr``).
+        samples: frames (APR) they were measured on.
+    """
+
+    absolute_position_std: list[float]
+    absolute_rotation_std: float
+    relative_position_std: list[float]
+    relative_rotation_std: float
+    position_correlation: float = 0.0
+    rotation_correlation: float = 0.0
+    position_correlated_fraction: float = 0.0
+    rotation_correlated_fraction: float = 0.0
+    relative_position_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    relative_rotation_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    source: str = "given"
+    samples: int = 0
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def check(self) -> None:
+        if any(len(values) != 3 for values in (self.absolute_position_std, self.relative_position_std,
+                                               self.relative_position_bias, self.relative_rotation_bias)):
+            raise ConfigError("noise model: per-axis standard deviations and biases need 3 values (x, y, z)")
+        values = [*self.absolute_position_std, self.absolute_rotation_std, *self.relative_position_std,
+                  self.relative_rotation_std]
+        if not all(math.isfinite(value) and value > 0 for value in values):
+            raise ConfigError(f"noise model: standard deviations must be finite and > 0, got {values}")
+        for value in (self.position_correlation, self.rotation_correlation, self.position_correlated_fraction,
+                      self.rotation_correlated_fraction):
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"noise model: correlations and fractions must be in [0, 1], got {value}")
+
+    @classmethod
+    def read(cls, path: str | Path) -> "NoiseModel":
+        """A noise model JSON, or a fusion run's ``metrics.json`` (it holds one under ``noise``)."""
+        path = Path(path)
+        try:
+            values = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise ConfigError(f"--noise {path}: not readable JSON ({error})") from None
+        values = values.get("noise", values)
+        try:
+            noise = cls(**values)
+        except TypeError as error:
+            raise ConfigError(f"--noise {path}: not a noise model ({error}); expected the keys of "
+                              "vipr.baselines.noise.NoiseModel, e.g. a fusion run's metrics.json") from None
+        noise.check()
+        return noise
+
+
+def ar1_plus_white(series: list[torch.Tensor]) -> tuple[float, float]:
+    """(φ, a) of an AR(1)-plus-white error model from residual series ``(T_i, D)``.
+
+    Pooled autocorrelations at lags 1 and 2: with variance share ``a`` in an AR(1) part of
+    coefficient φ, ``ρ₁ = aφ`` and ``ρ₂ = aφ²``, so ``φ = ρ₂/ρ₁`` and ``a = ρ₁²/ρ₂``.
+    """
+    def rho(lag: int) -> float | None:
+        numerator = denominator = 0.0
+        for e in series:
+            if len(e) > lag:
+                numerator += float((e[:-lag] * e[lag:]).sum())
+                denominator += 0.5 * float((e[:-lag] ** 2).sum() + (e[lag:] ** 2).sum())
+        return numerator / denominator if denominator > 0 else None
+
+    rho1, rho2 = rho(1), rho(2)
+    if rho1 is None or rho1 <= 0.05:
+        return 0.0, 0.0
+    if rho2 is None or rho2 <= 0.0 or rho2 >= rho1:
+        # ρ₂ ≤ 0: no usable lag-2 figure, so all of it AR(1) with φ = ρ₁; ρ₂ ≥ ρ₁: the errors do
+        # not decay (a bias over the whole series), so φ at its cap.
+        phi = min(rho1, MAX_CORRELATION) if rho2 is None or rho2 <= 0.0 else MAX_CORRELATION
+        return phi, min(1.0, rho1 / phi)
+    phi = min(rho2 / rho1, MAX_CORRELATION)
+    return phi, min(1.0, rho1 / phi)
+
+
+def _rms(values: torch.Tensor, floor: float) -> float:
+    # A floor keeps a perfect stage from giving a singular filter.
+    return float(max(math.sqrt(float(values.pow(2).mean())), floor))
+
+
+def noise_from_residuals(absolute: list[tuple[torch.Tensor, ...]], relative: list[tuple[torch.Tensor, ...]],
+                         source: str = "residuals") -> NoiseModel:
+    """The noise model from predictions and truth of consecutive frames.
+
+    Args:
+        absolute: per run of consecutive frames, ``(p_hat (T, 3), R_hat (T, 3, 3), p (T, 3), R (T, 3, 3))``
+            (the APR's centre-frame outputs and the truth).
+        relative: per run, ``(dp_hat (T, 3), dR_hat (T, 3, 3), dp (T, 3), dR (T, 3, 3))`` of
+            consecutive pairs (the RPR's and the true relative poses, camera axes).
+    """
+    position_series = [p_hat.double() - p.double() for p_hat, _, p, _ in absolute]
+    rotation_series = [so3_log(R_hat.double() @ R.double().transpose(-1, -2)) for _, R_hat, _, R in absolute]
+    frames = sum(len(series) for series in position_series)
+    if frames < 3:
+        raise DataError(f"noise estimation needs at least 3 validation frames, got {frames}")
+    dp_errors = torch.cat([dp_hat.double() - dp.double() for dp_hat, _, dp, _ in relative]) if relative else torch.zeros(0, 3)
+    dr_errors = (torch.cat([so3_log(dR.double().transpose(-1, -2) @ dR_hat.double()) for _, dR_hat, _, dR in relative])
+                 if relative else torch.zeros(0, 3))
+    if len(dr_errors) < 3:
+        raise DataError(f"noise estimation needs at least 3 validation pairs, got {len(dr_errors)}")
+    # The RPR's mean error is removed (its spread about the mean kept); the APR's is not: an APR
+    # bias on unseen frames differs from place to place, and the AR(1) part models it.
+    dp_bias, dr_bias = dp_errors.mean(dim=0), dr_errors.mean(dim=0)
+    position_phi, position_share = ar1_plus_white(position_series)
+    rotation_phi, rotation_share = ar1_plus_white(rotation_series)
+    return NoiseModel(
+        # One figure for the three axes: a held-out stretch of a training sequence covers a small
+        # region (one lane of a zig-zag), so per-axis figures there describe its shape, not the
+        # APR's errors elsewhere.
+        absolute_position_std=[_rms(torch.cat(position_series), 1e-4)] * 3,
+        absolute_rotation_std=_rms(torch.cat(rotation_series), 1e-5),
+        relative_position_std=[_rms((dp_errors - dp_bias)[:, axis], 1e-5) for axis in range(3)],
+        relative_rotation_std=_rms(dr_errors - dr_bias, 1e-6),
+        position_correlation=position_phi, rotation_correlation=rotation_phi,
+        position_correlated_fraction=position_share, rotation_correlated_fraction=rotation_share,
+        relative_position_bias=[float(v) for v in dp_bias], relative_rotation_bias=[float(v) for v in dr_bias],
+        source=source, samples=frames,
+    )

@@ -1,0 +1,121 @@
+"""The report's figures: trajectories (the paper's Fig. 4), RPR displacements (Fig. 5), error CDFs.
+
+Plots are written atomically as PNG (matplotlib's Agg backend, no display needed).
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import torch
+
+from vipr.core.files import atomic_write_bytes
+from vipr.core.geometry import position_error, relative_pose
+from vipr.runs.artifacts import MethodRun
+
+METHOD_TITLES = {
+    "posenet": "PoseNet", "apr": "APR-only", "apr_lstm": "APR+LSTM", "vipr": "ViPR",
+    "vipr_no_remedy": "ViPR (no remedy)", "e2e": "ViPR E2E", "fusion_ekf": "EKF fusion",
+    "fusion_ekf_causal": "EKF (causal)", "fusion_ekf_rts": "EKF + RTS smoother",
+}
+
+
+def _save(figure, path: Path) -> None:
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def stacked(rows: dict[int, torch.Tensor], frames: list[int]) -> torch.Tensor:
+    """The rows of ``frames`` as one ``(N, D)`` tensor."""
+    return torch.stack([rows[frame] for frame in frames])
+
+
+def plot_trajectories(absolute: dict[str, MethodRun], truth: dict, sequences: list[str], path: Path) -> Path:
+    """Ground truth, APR, ViPR and E2E trajectories from above (the paper's Fig. 4)."""
+    plt = _pyplot()
+    figure, axes = plt.subplots(1, len(sequences), figsize=(5.5 * len(sequences), 4.5), squeeze=False)
+    for axis, sequence in zip(axes[0], sequences):
+        positions = truth[sequence][0]
+        axis.plot(positions[:, 0], positions[:, 1], "k-", linewidth=2, label="ground truth")
+        for method, style in (("apr", "C0."), ("vipr", "C3-"), ("e2e", "C2--")):
+            if method in absolute and sequence in absolute[method].predictions:
+                rows = absolute[method].predictions[sequence]
+                predicted = stacked(rows, sorted(rows))
+                axis.plot(predicted[:, 0], predicted[:, 1], style, markersize=3, linewidth=1,
+                          label=METHOD_TITLES.get(method, method))
+        axis.set_title(sequence)
+        axis.set_xlabel("x (m)")
+        axis.set_ylabel("y (m)")
+        axis.set_aspect("equal", adjustable="datalim")
+        axis.legend(fontsize=8)
+    _save(figure, path)
+    plt.close(figure)
+    return path
+
+
+def plot_error_cdf(absolute: dict[str, MethodRun], truth: dict, path: Path) -> Path:
+    """The position error CDF of every absolute-pose method."""
+    plt = _pyplot()
+    figure, axis = plt.subplots(figsize=(6, 4.5))
+    for method, run in absolute.items():
+        errors = [position_error(stacked(rows, sorted(rows))[:, :3], truth[sequence][0][sorted(rows)].double())
+                  for sequence, rows in run.predictions.items() if sequence in truth]
+        if errors:
+            values = torch.sort(torch.cat(errors)).values
+            axis.plot(values, torch.linspace(0, 1, len(values)), label=METHOD_TITLES.get(method, method))
+    axis.set_xlabel("position error (m)")
+    axis.set_ylabel("fraction of frames")
+    axis.grid(True, alpha=0.3)
+    axis.legend()
+    _save(figure, path)
+    plt.close(figure)
+    return path
+
+
+def plot_rpr_displacements(run: MethodRun, truth: dict, name: str, path: Path) -> Path:
+    """The RPR's displacements per camera axis against the truth over one sequence (the paper's Fig. 5)."""
+    plt = _pyplot()
+    rows = run.predictions[name]
+    positions, quaternions, _ = truth[name]
+    frames = [frame for frame in sorted(rows) if frame + 1 < len(positions)]
+    index = torch.tensor(frames)
+    true_dp, _ = relative_pose(positions[index], quaternions[index], positions[index + 1], quaternions[index + 1])
+    predicted = stacked(rows, frames)
+    figure, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
+    for i, (axis, label) in enumerate(zip(axes, "xyz")):
+        axis.plot(frames, 100 * true_dp[:, i], "k-", linewidth=1.5, label="ground truth")
+        axis.plot(frames, 100 * predicted[:, i], "C1-", linewidth=1, label="RPR")
+        axis.set_ylabel(f"Δ{label} (cm)")
+    axes[0].set_title(f"{name}: relative displacement per frame (camera axes)")
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("frame")
+    _save(figure, path)
+    plt.close(figure)
+    return path
+
+
+def plot(runs: list[MethodRun], truth: dict, folder: Path) -> list[Path]:
+    """trajectories.png (Fig. 4), error_cdf.png and rpr_displacements.png (Fig. 5) in ``folder``."""
+    written = []
+    absolute = {run.method: run for run in runs if not run.relative and run.predictions}
+    sequences = sorted({name for run in absolute.values() for name in run.predictions if name in truth})
+    if sequences:
+        written.append(plot_trajectories(absolute, truth, sequences, folder / "trajectories.png"))
+        written.append(plot_error_cdf(absolute, truth, folder / "error_cdf.png"))
+    relative = [run for run in runs if run.relative and run.predictions]
+    if relative:
+        names = sorted(name for name in relative[0].predictions if name in truth)
+        if names:
+            written.append(plot_rpr_displacements(relative[0], truth, names[0], folder / "rpr_displacements.png"))
+    return written
