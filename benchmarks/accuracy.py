@@ -2,9 +2,10 @@
 
     python benchmarks/accuracy.py [--quick] [--presets industry2 industry3 sevenscenes] [--threads N]
 
-Per preset: the data (``vipr synth``), then ``vipr.orchestration.pipeline.pipeline`` on a pipeline YAML written
+Per preset: the data (``vipr synth``), then ``vipr pipeline`` on a pipeline YAML written
 here (stages apr, rpr, pe, posenet, apr_lstm, e2e, each from its ``configs/*_quickstart.yaml``
-with the preset's data root and this script's sizes and epochs as ``arguments:``), then the
+with the preset's data root, this script's sizes in the dataset section and its epochs as stage
+``arguments``), then the
 classical fusion (:mod:`vipr.baselines.fusion`: EKF at ViPR's one-frame look-ahead, and the RTS smoother
 over the whole sequence) on the pipeline's apr and rpr runs, then ``vipr.runs.report.build_report``
 over all of them. Prints the paper's Table 1 per preset and a summary with the improvement
@@ -57,13 +58,11 @@ def load_average() -> float:
     return os.getloadavg()[0]
 
 
-def stage_arguments(stage: str, images: dict, epochs: dict, loader: dict, accelerator: str) -> list[str]:
+def stage_arguments(stage: str, epochs: dict, loader: dict, accelerator: str) -> list[str]:
     arguments = ["--trainer.max_epochs", str(epochs[stage]), "--trainer.accelerator", accelerator,
-                 "--data.init_args.holdout_fraction", str(HOLDOUT), "--trainer.enable_progress_bar", "false"]
-    arguments += [item for key, value in loader.items() for item in (f"--data.init_args.{key}", str(value))]
-    if stage in IMAGE_STAGES:
-        arguments += ["--data.init_args.short_side", str(images["short_side"]),
-                      "--data.init_args.crop", str(images["crop"])]
+                 "--trainer.enable_progress_bar", "false"]
+    if stage != "pe":
+        arguments += ["--data.init_args.stride", str(loader["stride"])]
     return arguments
 
 
@@ -71,17 +70,17 @@ def pipeline_yaml(preset: str, root: Path, out: Path, images: dict, epochs: dict
                   accelerator: str) -> str:
     import yaml
 
-    config = {
-        "name": preset, "out": str(out), "data": {"root": str(root), "preset": preset, "seed": 0},
-        "stages": {stage: [str(REPO / "configs" / f"{stage}_quickstart.yaml")] for stage in STAGES},
-        "arguments": {stage: stage_arguments(stage, images, epochs, loader, accelerator) for stage in STAGES},
-    }
+    dataset = {**yaml.safe_load((REPO / "configs" / "datasets" / "quickstart.yaml").read_text()), "root": str(root),
+               "holdout_fraction": HOLDOUT, "num_workers": loader["num_workers"], **images}
+    stages = {stage: {"configs": [str(REPO / "configs" / f"{stage}_quickstart.yaml")],
+                      "arguments": stage_arguments(stage, epochs, loader, accelerator)} for stage in STAGES}
+    config = {"name": preset, "out": str(out), "dataset": dataset, "preset": preset, "seed": 0, "stages": stages}
     return yaml.safe_dump(config, sort_keys=False)
 
 
 def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerator: str, redo: bool) -> dict:
     from vipr.baselines.fusion import fuse_runs, method_name
-    from vipr.orchestration.pipeline import pipeline
+    from vipr.orchestration.cli import main
     from vipr.runs.report import build_report, markdown
     from vipr.synth import synth
 
@@ -101,7 +100,8 @@ def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerato
     reused = [stage for stage in STAGES if (out / stage / "done.json").is_file()]
     config = out / "pipeline.yaml"
     config.write_text(pipeline_yaml(preset, root, out, images, epochs, loader, accelerator))
-    pipeline(str(config))
+    if main(["pipeline", "--config", str(config)]) != 0:
+        raise SystemExit(f"[accuracy] {preset}: the pipeline failed (see above)")
     timings = {"pipeline_s": round(time.monotonic() - started, 1)}
     fusion_folders = []
     for lag in (1, None):
@@ -113,7 +113,8 @@ def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerato
         print(f"[accuracy] {preset}: {metrics['method']} median {metrics['position_median_m']:.3f} m / "
               f"{metrics['orientation_median_deg']:.2f}°", flush=True)
         fusion_folders.append(folder)
-    report = build_report([out / stage for stage in STAGES] + fusion_folders, out, data=str(root), dataset=preset)
+    report = build_report([out / stage for stage in STAGES] + fusion_folders, out,
+                          dataset={"root": str(root), "format": "7scenes", "scenes": None}, name=preset)
     print(markdown(report), end="", flush=True)
     report["benchmark"] = {
         "mode": "quick" if quick else "full", "data": {"root": str(root), **sizes},

@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 from lightning.pytorch import Callback
 
-from vipr.orchestration.cli import run_lightning_cli
+from vipr.orchestration.lightning_cli import run_lightning_cli
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 RESULTS = Path(__file__).parent / "results"
@@ -57,7 +57,7 @@ class Timings(Callback):
 
 
 def fit(config: str, data: str, run: Path, epochs: int, *extra: str) -> Timings:
-    cli = run_lightning_cli(["--config", str(CONFIGS / config), "--data.init_args.root", data,
+    cli = run_lightning_cli(["--config", str(CONFIGS / config), "--dataset.root", data,
                              "--trainer.default_root_dir", str(run), "--trainer.max_epochs", str(epochs),
                              "--trainer.logger", "false", "--trainer.enable_progress_bar", "false", *extra], run=False)
     timings = Timings()

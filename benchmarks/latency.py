@@ -52,8 +52,7 @@ def untrained(settings: InputSettings, device: str, overlap: bool) -> StreamingV
     from vipr.stages.pe import PEModule
 
     torch.manual_seed(0)
-    # The PE's checkpoint paths are only read when it trains; timing needs none.
-    pe = PEModule(apr_checkpoint="untrained", rpr_checkpoint="untrained")
+    pe = PEModule()
     return StreamingViPR(APRModule().eval(), RPRModule().eval(), pe.eval(), settings, device=device, overlap=overlap,
                          flow_backend=build_flow_backend(settings.flow.backend, settings.flow.weights,
                                                          **settings.flow.options))

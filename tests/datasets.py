@@ -1,4 +1,4 @@
-"""Tiny datasets of each on-disk format (DESIGN.md §3), written from known poses, for tests.
+"""Tiny datasets of each on-disk format (docs/design.md §3), written from known poses, for tests.
 
 Poses go in as 4×4 camera-to-world float64 numpy matrices (translation = camera centre, metres)
 and each writer stores them in its format's own convention (Cambridge: world-to-camera

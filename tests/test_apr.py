@@ -9,7 +9,7 @@ from torchvision.models import googlenet
 
 from vipr.orchestration.cli import main
 from vipr.data.augmentation import WindowAugmentation
-from vipr.data.datamodule import PoseDataModule, split_holdout
+from vipr.data.datamodule import split_holdout
 from vipr.core.errors import ConfigError
 from vipr.stages.apr import APRModule
 from vipr.nets.apr import AbsolutePoseNet

@@ -1,4 +1,4 @@
-"""Flow backends, the FlowNet2-S checkpoint layout and zone features (paper §3.2, DESIGN.md §4).
+"""Flow backends, the FlowNet2-S checkpoint layout and zone features (paper §3.2, docs/design.md §4).
 
 Convention pinned here: flow goes from image1 to image2, channel 0 = Δu (right), channel 1 = Δv
 (down); the content at pixel (u, v) of image1 is at (u + Δu, v + Δv) in image2.

@@ -1,4 +1,4 @@
-"""The flow cache and its image index (DESIGN.md §4): keys, atomic entries, corruption, concurrency."""
+"""The flow cache and its image index (docs/design.md §4): keys, atomic entries, corruption, concurrency."""
 
 from __future__ import annotations
 

@@ -46,6 +46,7 @@ def fuse_predictions(apr, rpr, noise):
     return {name: (frames, p.numpy(), q.numpy())
             for name, (frames, p, q) in fusion.fuse_predictions(tensors(apr), tensors(rpr), noise).items()}
 
+
 from datasets import pose_matrix, rotation, write_seven_scenes
 
 

@@ -1,4 +1,4 @@
-"""Convention pins for vipr.core.geometry (DESIGN.md §2)."""
+"""Convention pins for vipr.core.geometry (docs/design.md §2)."""
 
 import math
 

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 from lightning.pytorch.loggers import CSVLogger, WandbLogger
 
-from vipr.orchestration.cli import run_lightning_cli
+from vipr.orchestration.lightning_cli import run_lightning_cli
 from vipr.orchestration.loggers import default_loggers
 
 CONFIGS = Path(__file__).parents[1] / "configs"

@@ -1,7 +1,6 @@
 """PE and E2E stages, `vipr pipeline` and `vipr report` on the tiny synthetic data."""
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest

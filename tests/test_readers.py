@@ -1,4 +1,4 @@
-"""Dataset readers (DESIGN.md §3): poses come out in our convention, streams and windows are
+"""Dataset readers (docs/design.md §3): poses come out in our convention, streams and windows are
 right, the released datasets' quirks read, and every malformed input is a DataError that names
 its file (and line)."""
 

@@ -1,5 +1,8 @@
+"""``python -m vipr``: the ``vipr`` command."""
+
 import sys
 
 from vipr.orchestration.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":
+    sys.exit(main())

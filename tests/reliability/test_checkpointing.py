@@ -108,7 +108,7 @@ def test_leftovers_do_not_confuse_lightning_and_are_cleaned(tmp_path):
 def test_every_stage_gets_the_plugin_and_a_config_may_bring_its_own(tmp_path):
     from lightning.pytorch.plugins import TorchCheckpointIO
 
-    from vipr.orchestration.cli import run_lightning_cli
+    from vipr.orchestration.lightning_cli import run_lightning_cli
 
     config = tmp_path / "c.yaml"
     config.write_text("model:\n  class_path: tiny_lightning.TinyRegressor\ndata:\n  class_path: tiny_lightning.TinyData\n"

@@ -1,6 +1,6 @@
 """Pinhole camera helpers in pure torch: pixel grids, back-projection, projection, flow, warping.
 
-Conventions (../shared/DESIGN.md §2), used by every function here:
+Conventions (docs/design.md §2), used by every function here:
 
 * Camera axes are OpenCV's: x right, y down, z forward (the optical axis).
 * A pixel ``(u, v)`` is ``(fx·x/z + cx, fy·y/z + cy)``: ``u`` is the column, ``v`` the row, and
@@ -11,7 +11,7 @@ Conventions (../shared/DESIGN.md §2), used by every function here:
 * Poses are camera-to-world homogeneous matrices ``(4, 4)``: ``X_world = T @ X_camera``.
 * Flow from frame t to frame t+1 is the pixel displacement ``(Δu, Δv)`` of the scene point seen at
   each pixel of frame t, shape ``(2, H, W)`` with channel 0 = Δu and channel 1 = Δv, the layout
-  the flow backends use (DESIGN.md §4).
+  the flow backends use (docs/design.md §4).
 
 The heavy tensors keep the dtype of the depth map; the relative pose between two frames is
 composed in float64 first, because camera-to-world matrices of a large scene carry translations

@@ -1,6 +1,6 @@
 """Pose geometry in pure torch: quaternions, relative poses, errors and losses.
 
-Conventions (../shared/DESIGN.md §2), used by every function here:
+Conventions (docs/design.md §2), used by every function here:
 
 * A pose is camera-to-world: ``p`` is the camera centre in world coordinates (metres) and
   ``q`` rotates camera-frame vectors into the world frame.
@@ -296,7 +296,7 @@ def median_summary(
     orientation_errors: torch.Tensor,
     sequences: list[str] | None = None,
 ) -> dict:
-    """Median errors overall and per sequence, in the ``metrics.json`` shape (DESIGN.md §5).
+    """Median errors overall and per sequence, in the ``metrics.json`` shape (docs/design.md §5).
 
     Args:
         position_errors: ``(N,)`` metres.
@@ -335,4 +335,3 @@ def median_summary(
             mask = torch.tensor([s == name for s in sequences], device=position_errors.device)
             result["sequences"][name] = summary(position_errors[mask], orientation_errors[mask])
     return result
-

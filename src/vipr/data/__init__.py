@@ -1,6 +1,6 @@
 """Datasets on disk → :class:`Sequence` records (one per camera stream) → :class:`Window` s.
 
-``read_sequences(root, format, split)`` reads any format of DESIGN.md §3 (see
+``read_sequences(root, format, split)`` reads any format of docs/design.md §3 (see
 :mod:`vipr.data.readers`); :func:`make_windows` cuts the streams into windows of 4 frames.
 """
 

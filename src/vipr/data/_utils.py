@@ -77,6 +77,16 @@ def scene_folders(
     return pairs
 
 
+def split_file_scenes(root: str | Path, split: str, scenes: list[str] | None,
+                      split_files: dict[str, str]) -> list[tuple[str, Path]]:
+    """The checked root's ``(scene name, folder)`` pairs, a scene being a folder that holds one of ``split_files``."""
+    root = check_root(root)
+    check_split(split)
+    expected = " and ".join(split_files.values())
+    return scene_folders(root, scenes, lambda folder: any((folder / name).is_file() for name in split_files.values()),
+                         expected=expected)
+
+
 def read_list_file(path: Path, what: str) -> list[tuple[int, str]]:
     """The entries of a split file as ``(line number, entry)``, line numbers from 1.
 

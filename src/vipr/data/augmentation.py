@@ -52,7 +52,8 @@ class WindowAugmentation(nn.Module):
         steps.append(K.CenterCrop((crop, crop)))
         if max(brightness, contrast, saturation, hue) > 0:
             steps.append(K.ColorJitter(brightness, contrast, saturation, hue, p=1.0))
-        # same_on_frame: one parameter set per sample, shared by its T frames (NOTES.md, kornia).
+        # same_on_frame: one parameter set per sample, shared by its T frames, different across
+        # samples (kornia's VideoSequential; same_on_batch would share one set across the batch).
         self.train_transform = K.VideoSequential(*steps, data_format="BTCHW", same_on_frame=True)
         self.eval_transform = K.CenterCrop((crop, crop))
 

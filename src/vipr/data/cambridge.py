@@ -1,4 +1,4 @@
-"""Reader for Cambridge Landmarks (PoseNet, Kendall et al. 2015; DESIGN.md §3.2).
+"""Reader for Cambridge Landmarks (PoseNet, Kendall et al. 2015; docs/design.md §3.2).
 
 Layout under ``ROOT`` (one landmark, e.g. ``KingsCollege/``)::
 
@@ -28,12 +28,10 @@ import torch
 from vipr.data._utils import (
     Split,
     check_frame_count,
-    check_root,
-    check_split,
     natural_key,
     parse_number,
     read_text,
-    scene_folders,
+    split_file_scenes,
     unit_quaternion,
 )
 from vipr.data.records import Sequence
@@ -60,14 +58,8 @@ def read_cambridge(root: str | Path, split: Split, scenes: list[str] | None = No
         One :class:`Sequence` per ``seqN`` folder, named ``"<landmark>/seqN"``, with ``(N, 3)``
         camera centres and ``(N, 4)`` camera-to-world quaternions (w, x, y, z), w >= 0, float64.
     """
-    root = check_root(root)
-    check_split(split)
-    folders = scene_folders(root, scenes, _is_scene, expected="dataset_train.txt and dataset_test.txt")
+    folders = split_file_scenes(root, split, scenes, SPLIT_FILES)
     return [sequence for scene, folder in folders for sequence in _read_scene(scene, folder, split)]
-
-
-def _is_scene(folder: Path) -> bool:
-    return any((folder / name).is_file() for name in SPLIT_FILES.values())
 
 
 def _read_scene(scene: str, folder: Path, split: Split) -> list[Sequence]:
@@ -111,7 +103,7 @@ def _read_scene(scene: str, folder: Path, split: Split) -> list[Sequence]:
             parse_number(token, where, name) for token, name in zip(tokens[1:], "XYZWPQR")
         )
         # The file's quaternion rotates world into camera coordinates; its conjugate is the
-        # camera-to-world rotation of our convention (DESIGN.md §2). Conjugation keeps w, so the
+        # camera-to-world rotation of our convention (docs/design.md §2). Conjugation keeps w, so the
         # hemisphere w >= 0 carries over.
         w, p, q, r = unit_quaternion(w, p, q, r, where)
         camera_to_world = (w, -p, -q, -r)

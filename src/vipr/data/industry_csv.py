@@ -1,4 +1,4 @@
-"""Reader for the Industry-style CSV layout (images + labels p, q; DESIGN.md §3.3).
+"""Reader for the Industry-style CSV layout (images + labels p, q; docs/design.md §3.3).
 
 Layout under ``ROOT``::
 

@@ -1,4 +1,4 @@
-"""The dataset format registry: one name per on-disk format of DESIGN.md §3.
+"""The dataset format registry: one name per on-disk format of docs/design.md §3.
 
 ``read_sequences(root, format, split)`` is what the DataModule and the command line call
 (``--dataset.root``, ``--dataset.format``); each format's reader lives in its own module and returns

@@ -1,4 +1,4 @@
-"""The sample types every dataset reader yields (DESIGN.md §3).
+"""The sample types every dataset reader yields (docs/design.md §3).
 
 A reader turns a dataset on disk into :class:`Sequence` records, one per camera stream, with
 poses already in our convention (camera-to-world, camera centre in metres, unit quaternions
@@ -22,7 +22,7 @@ WINDOW_SIZE = 4
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole intrinsics in pixels; pixel centres at integer coordinates (DESIGN.md §2)."""
+    """Pinhole intrinsics in pixels; pixel centres at integer coordinates (docs/design.md §2)."""
 
     fx: float
     fy: float

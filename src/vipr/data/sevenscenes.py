@@ -1,4 +1,4 @@
-"""Reader for the 7-Scenes layout (DESIGN.md §3.1), also what ``vipr synth`` writes.
+"""Reader for the 7-Scenes layout (docs/design.md §3.1), also what ``vipr synth`` writes.
 
 Layout under ``ROOT``::
 
@@ -36,12 +36,10 @@ import torch
 from vipr.data._utils import (
     Split,
     check_frame_count,
-    check_root,
-    check_split,
     parse_number,
     read_list_file,
     read_text,
-    scene_folders,
+    split_file_scenes,
 )
 from vipr.data.records import Intrinsics, Sequence
 from vipr.core.errors import DataError
@@ -75,14 +73,8 @@ def read_seven_scenes(root: str | Path, split: Split, scenes: list[str] | None =
         named ``"<scene>/seq-XX"``, with ``(N, 3)`` camera centres and ``(N, 4)`` camera-to-world
         quaternions (w, x, y, z), w >= 0, both float64.
     """
-    root = check_root(root)
-    check_split(split)
-    folders = scene_folders(root, scenes, _is_scene, expected="TrainSplit.txt and TestSplit.txt")
+    folders = split_file_scenes(root, split, scenes, SPLIT_FILES)
     return [sequence for scene, folder in folders for sequence in _read_scene(scene, folder, split)]
-
-
-def _is_scene(folder: Path) -> bool:
-    return any((folder / name).is_file() for name in SPLIT_FILES.values())
 
 
 def _read_scene(scene: str, folder: Path, split: Split) -> list[Sequence]:

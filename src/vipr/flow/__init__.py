@@ -1,4 +1,4 @@
-"""Optical flow for the RPR stage (paper §3.2, DESIGN.md §4).
+"""Optical flow for the RPR stage (paper §3.2, docs/design.md §4).
 
 * :mod:`~vipr.flow.backend` — the interface: ``backend(image1, image2) -> flow (B, 2, H, W)``
   float32 pixels, RGB [0, 255] input, forward flow image1 → image2.

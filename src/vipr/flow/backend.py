@@ -1,4 +1,4 @@
-"""The interface every optical-flow backend implements (DESIGN.md §4).
+"""The interface every optical-flow backend implements (docs/design.md §4).
 
 Conventions, shared by all backends:
 
@@ -13,9 +13,10 @@ Conventions, shared by all backends:
 * :meth:`FlowBackend.identity` lists everything that changes the output (backend name, a hash
   of the weights, settings); the flow cache builds its keys from it.
 * :attr:`FlowBackend.device_policy` says where a backend computes: ``"cpu"`` backends (OpenCV)
-  copy the frames to host memory and belong in DataLoader workers; ``"input"`` backends (torch
-  networks) run on whatever device the frames are on, so they belong in the batch hook on the
-  accelerator (their network follows the inputs, see :meth:`TorchFlowBackend.to`).
+  copy the frames to host memory and run in DataLoader workers; ``"input"`` backends (torch
+  networks) run on whatever device the frames are on: the DataModule fills the cache with them
+  on the trainer's device before the first epoch (their network follows the inputs, see
+  :meth:`TorchFlowBackend.to`).
 """
 
 from __future__ import annotations
@@ -108,8 +109,8 @@ class TorchFlowBackend(FlowBackend):
         return self
 
     def _network_on(self, device: torch.device) -> nn.Module:
-        # The network follows the inputs, so one backend object serves CPU workers and the
-        # accelerator's batch hook alike; moving is a no-op once it is there.
+        # The network follows the inputs, so one backend object serves the CPU and an accelerator
+        # alike; moving is a no-op once it is there.
         parameter = next(self.network.parameters())
         if parameter.device != device:
             self.network.to(device)

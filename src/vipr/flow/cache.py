@@ -1,4 +1,4 @@
-"""The flow cache (DESIGN.md §4): zone features (and optionally flow fields) per frame pair.
+"""The flow cache (docs/design.md §4): zone features (and optionally flow fields) per frame pair.
 
 Filled during the first epoch (or by ``vipr cache-flow``); later epochs read it and never decode
 an image for RPR. One immutable entry per frame pair, named by its **key**::
@@ -68,10 +68,10 @@ class FlowCache:
         store_flow: also store each pair's full flow field (float16) beside its zone features.
 
     Three ways to use it: :meth:`zone_features_from_files` (DataLoader workers with a CPU backend,
-    flow computed from the files on a miss), :meth:`fill` (``vipr cache-flow``, any backend, e.g.
-    on the GPU before training) and :meth:`zone_features_for` with your own ``compute`` (e.g. the
-    batch hook with frames already on the GPU); :meth:`pair_key`, :meth:`get` and :meth:`put` are
-    the pieces they are made of.
+    flow computed from the files on a miss), :meth:`fill` (``vipr cache-flow`` and the
+    DataModule's set-up, any backend, e.g. on the GPU before training) and
+    :meth:`zone_features_for` with your own ``compute``; :meth:`pair_key`, :meth:`get` and
+    :meth:`put` are the pieces they are made of.
 
     ``stats`` counts ``hits``, ``misses`` (computed), ``corrupt`` (deleted bad entries); the
     index's counters are in ``index.stats``.

@@ -1,7 +1,7 @@
 """OpenCV's DIS optical flow (Kroeger et al., Fast Optical Flow using Dense Inverse Search, ECCV 2016).
 
-No weights, a few milliseconds per pair on one CPU core (../shared/NOTES.md): the default
-backend when no FlowNet2-S checkpoint is configured (DESIGN.md §4). It runs on grey images, so
+No weights, a few milliseconds per pair on one CPU core (README, "RPR"): the default backend
+when no FlowNet2-S checkpoint is configured (docs/design.md §4). It runs on grey images, so
 the RGB frames are converted inside (OpenCV's RGB→grey weights 0.299, 0.587, 0.114).
 """
 
@@ -52,7 +52,7 @@ class DisBackend(FlowBackend):
 
     Args:
         preset: OpenCV's ``ultrafast`` / ``fast`` / ``medium`` parameter set (speed against
-            accuracy; measured figures in ../shared/NOTES.md).
+            accuracy).
         finest_scale, patch_size, patch_stride, gradient_descent_iterations,
         variational_refinement_iterations, use_mean_normalization, use_spatial_propagation:
             override single DIS parameters of the preset (None keeps the preset's value).

@@ -1,6 +1,6 @@
 """Building a flow backend from a configuration: a name, an optional weights path, options.
 
-Default rule (DESIGN.md §4): with no name, the backend is ``"flownet2s"`` (the paper's) when
+Default rule (docs/design.md §4): with no name, the backend is ``"flownet2s"`` (the paper's) when
 weights are given and ``"dis"`` (OpenCV, no weights) otherwise. The network backends need a
 local weights file; DIS takes none.
 """

@@ -156,7 +156,7 @@ class FlowNet2SBackend(TorchFlowBackend):
     """FlowNet2-S with its released weights, on the inputs' device.
 
     Inputs whose H or W is not a multiple of 64 are resized (bilinear) to the next multiples of
-    64 (DESIGN.md §4; resizing keeps the whole field of view, where cropping to smaller multiples,
+    64 (docs/design.md §4; resizing keeps the whole field of view, where cropping to smaller multiples,
     as flownet2-pytorch's dataset classes do, would lose the border zones); the flow is resized
     back (bilinear) and scaled by the size ratio per axis (u by W / W64, v by H / H64), so that
     it is in pixels of the input.

@@ -1,13 +1,12 @@
-"""The ``data.flow`` section of a config: which flow backend, its weights, and how frames are prepared.
+"""The ``dataset.flow`` section of a config: which flow backend, its weights, and how frames are prepared.
 
 Example (YAML)::
 
-    data:
-      init_args:
-        flow:
-          backend: dis            # dis | flownet2s | raft_small | raft_large; null: the default rule
-          weights: null           # local file for the networks (FlowNet2-S_checkpoint.pth.tar, RAFT)
-          options: {preset: medium}
+    dataset:
+      flow:
+        backend: dis            # dis | flownet2s | raft_small | raft_large; null: the default rule
+        weights: null           # local file for the networks (FlowNet2-S_checkpoint.pth.tar, RAFT)
+        options: {preset: medium}
 """
 
 from __future__ import annotations
@@ -24,7 +23,7 @@ from vipr.flow.preprocessing import FlowPreprocessing
 
 @dataclass
 class FlowSettings:
-    """Flow for the RPR (paper §3.2; DESIGN.md §4).
+    """Flow for the RPR (paper §3.2; docs/design.md §4).
 
     Attributes:
         backend: ``dis``, ``flownet2s``, ``raft_small``, ``raft_large``; None: ``flownet2s`` when
@@ -37,7 +36,7 @@ class FlowSettings:
             None uses the whole frame.
         units: zone features in ``pixels`` (the paper's fixed-size crops) or as a ``fraction`` of
             the image width and height (for mixing image sizes).
-        store_flow: also cache the full flow fields (float16), for the E2E variant and for looking.
+        store_flow: also cache the full flow fields (float16), to look at them.
         batch_size: pairs per backend call when a network backend fills the cache.
     """
 

@@ -1,6 +1,6 @@
 """``vipr export``: the trained ViPR networks as ``torch.export`` programs for deployment on a vehicle.
 
-    vipr export --pe-checkpoint runs/quickstart/pe/checkpoints/last.ckpt --out exported/
+    vipr export --pe_checkpoint runs/quickstart/pe/checkpoints/last.ckpt --out exported/
 
 writes into ``--out``:
 
@@ -26,7 +26,6 @@ zone features as :func:`vipr.flow.zones.zone_features` does: the mean u and v of
 
 from __future__ import annotations
 
-import argparse
 import warnings
 from pathlib import Path
 
@@ -117,18 +116,3 @@ def load_programs(folder: str | Path) -> dict[str, nn.Module]:
     """The exported programs of ``folder`` as callable modules."""
     folder = Path(folder)
     return {name: torch.export.load(folder / f"{name}.pt2").module() for name in NAMES}
-
-
-def export_command(args: list[str]) -> None:
-    """The ``vipr export`` command (raw arguments, see :mod:`vipr.orchestration.cli`)."""
-    parser = argparse.ArgumentParser(prog="vipr export", description=__doc__.splitlines()[0])
-    parser.add_argument("--pe-checkpoint", required=True, metavar="CKPT", help="the PE stage's checkpoint")
-    parser.add_argument("--apr-checkpoint", metavar="CKPT", help="instead of the PE's hparams.apr_checkpoint")
-    parser.add_argument("--rpr-checkpoint", metavar="CKPT", help="instead of the PE's hparams.rpr_checkpoint")
-    parser.add_argument("--out", required=True, metavar="DIR", help="folder for the .pt2 programs and the manifest")
-    parser.add_argument("--device", default="cpu", help="device the programs are exported for")
-    options = parser.parse_args(args)
-    vipr = StreamingViPR.from_checkpoints(options.pe_checkpoint, options.apr_checkpoint, options.rpr_checkpoint,
-                                          device=options.device)
-    paths = export(vipr, options.out, vipr.checkpoints)
-    print(f"vipr export: {', '.join(str(path) for path in paths.values())} and {Path(options.out) / MANIFEST}")

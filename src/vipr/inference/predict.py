@@ -8,8 +8,8 @@
 Outputs, chosen by suffix (several ``--out`` allowed):
 
 * ``.tum`` / ``.txt``: TUM trajectory lines ``timestamp x y z qx qy qz qw`` (TUM's x, y, z, w
-  quaternion order, converted at this border, DESIGN.md §2);
-* ``.csv``: ``sequence,frame,x,y,z,qw,qx,qy,qz`` (DESIGN.md §5's predictions format).
+  quaternion order, converted at this border, docs/design.md §2);
+* ``.csv``: ``sequence,frame,x,y,z,qw,qx,qy,qz`` (docs/design.md §5's predictions format).
 
 Frame t's pose is written once frame t+2 has been read (2 frames of latency); frame 0 and the
 last two frames get none, as no full window t-1 … t+2 contains them as frame t.
@@ -61,7 +61,7 @@ def tum_text(results: list[tuple[Frame, StreamingPose]]) -> str:
 
 
 def csv_text(results: list[tuple[Frame, StreamingPose]], sequence: str) -> str:
-    """``sequence,frame,x,y,z,qw,qx,qy,qz`` rows (DESIGN.md §5)."""
+    """``sequence,frame,x,y,z,qw,qx,qy,qz`` rows (docs/design.md §5)."""
     lines = ["sequence,frame,x,y,z,qw,qx,qy,qz"]
     for frame, pose in results:
         values = [*pose.position.tolist(), *pose.quaternion.tolist()]

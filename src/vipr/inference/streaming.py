@@ -1,6 +1,6 @@
 """Streaming ViPR (paper §3, Fig. 1): poses from a camera stream, one frame at a time.
 
-A window is frames t-1, t, t+1, t+2 (DESIGN.md §1): the APR sees t-1, t, t+1, the RPR the pairs
+A window is frames t-1, t, t+1, t+2 (docs/design.md §1): the APR sees t-1, t, t+1, the RPR the pairs
 (t-1,t), (t,t+1), (t+1,t+2), and the PE returns the pose of frame t. Consecutive windows share
 three frames and two pairs, so each frame's GoogLeNet features and each pair's zone features are
 computed once, on arrival, and kept in ring buffers of the last three. A new frame costs
@@ -136,7 +136,7 @@ class StreamingViPR:
 
         The crop is ``WindowAugmentation(train=False)``'s (kornia's CenterCrop, top-left corner
         ``((H - crop) // 2, (W - crop) // 2)``, bit-identical, pinned by tests/test_inference.py)
-        done by slicing: kornia's general warp path costs ~0.5 ms a frame here.
+        done by slicing, which is cheaper than kornia's general warp path.
         """
         image = resized_rgb(bgr, self.settings.short_side)
         crop = self.settings.crop

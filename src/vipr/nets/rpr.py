@@ -3,7 +3,7 @@
 Input: the zone features of the three frame pairs (t-1,t), (t,t+1), (t+1,t+2) of a window,
 ``(B, 3, 512)`` (16×16 zones × mean u, v; see :mod:`vipr.flow.zones`). Three stacked LSTMs run
 over the three pairs; two dense layers regress each pair's relative pose: the displacement
-``Δp`` in the first camera's frame (3) and the rotation ``Δq`` (4), DESIGN.md §2.
+``Δp`` in the first camera's frame (3) and the rotation ``Δq`` (4), docs/design.md §2.
 """
 
 from __future__ import annotations

@@ -188,7 +188,8 @@ def resolve_ckpt_path(trainer, command: str, ckpt_path: str | None) -> str | Non
       ``last`` is kept (Lightning warns and starts fresh).
     * None on SLURM with an hpc checkpoint in the run folder: ``fit`` resumes from it (as
       Lightning does); ``validate``/``test``/``predict`` refuse, since Lightning would silently
-      evaluate that mid-training checkpoint instead of the one meant (NOTES.md).
+      evaluate that mid-training checkpoint instead of the one meant (Lightning loads any hpc
+      checkpoint of default_root_dir when ckpt_path is None on SLURM).
     * anything else: unchanged (the stage check and the weights-only load happen on loading).
     """
     from lightning.fabric.plugins.environments import SLURMEnvironment

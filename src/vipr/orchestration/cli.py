@@ -16,8 +16,14 @@ import sys
 
 from vipr.core.errors import TrainingInterrupted, ViprError
 from vipr.orchestration.commands import TOOLS, is_streaming_predict, run_tool
-from vipr.orchestration.lightning_cli import LIGHTNING_COMMANDS, run_lightning_cli
 from vipr.orchestration.parsing import check_config_files
+
+LIGHTNING_COMMANDS = {
+    "fit": "train a stage (APR, RPR, PE or E2E) from a config",
+    "validate": "run one evaluation epoch on the validation split",
+    "test": "evaluate on the test split",
+    "predict": "write predictions (--config: a dataset split; --images DIR|--video FILE: streaming ViPR)",
+}
 
 
 def top_level_help() -> str:
@@ -44,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
             check_config_files(rest)
             run_tool(command, rest)
         elif command in LIGHTNING_COMMANDS:
+            from vipr.orchestration.lightning_cli import run_lightning_cli
+
             check_config_files(rest)
             run_lightning_cli(None if argv is None else args)
         else:

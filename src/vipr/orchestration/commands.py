@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from jsonargparse import ActionYesNo
 
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path

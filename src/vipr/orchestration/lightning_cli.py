@@ -6,6 +6,15 @@ the APR, RPR, PE and E2E stages; ``defaults.yaml`` is applied before every ``--c
 Lightning's own sections it has ``dataset`` (the dataset section, linked into the data module),
 ``checkpoint`` (:class:`vipr.callbacks.ResumeCheckpoint`) and ``nonfinite``
 (:class:`vipr.callbacks.NonFiniteGuard`).
+
+``trainer.default_root_dir`` is the run folder ``runs/<name>/`` (docs/design.md, "Run folders"):
+``config.yaml`` (of the fit), ``checkpoints/last.ckpt``, ``metrics.json`` and ``predictions/`` sit
+directly in it. Unless a logger is configured, a CSVLogger writes
+``logs/<command>/version_N/metrics.csv`` there, a new version per run, so that a resumed or test
+run never overwrites the metrics of an earlier one, and a WandbLogger writes an offline run under
+``wandb/`` (:mod:`vipr.orchestration.loggers`; ``WANDB_MODE=disabled`` leaves it out).
+
+This module imports Lightning; :mod:`vipr.orchestration.cli` imports it only for these commands.
 """
 
 from __future__ import annotations
@@ -13,125 +22,110 @@ from __future__ import annotations
 import signal
 from pathlib import Path
 
-from vipr.core.errors import ConfigError, TrainingInterrupted, ViprError
+from jsonargparse import set_parsing_settings
+from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
+from lightning.pytorch import LightningDataModule, LightningModule
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
+from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+from vipr.callbacks import NonFiniteGuard, ResumeCheckpoint
+from vipr.core.errors import TrainingInterrupted, ViprError
+from vipr.data.settings import DatasetSettings
+from vipr.orchestration.checkpoint_io import AtomicCheckpointIO, check_checkpoint_stage, resolve_ckpt_path
+from vipr.orchestration.loggers import RunImages, default_loggers
 from vipr.orchestration.parsing import OneLineErrors
 
 # Applied before any --config: what every stage shares.
 DEFAULTS = Path(__file__).with_name("defaults.yaml")
-
-LIGHTNING_COMMANDS = {
-    "fit": "train a stage (APR, RPR, PE or E2E) from a config",
-    "validate": "run one evaluation epoch on the validation split",
-    "test": "evaluate on the test split",
-    "predict": "write predictions (--config: a dataset split; --images DIR|--video FILE: streaming ViPR)",
-}
+COMMANDS = ("fit", "validate", "test", "predict")
 
 
-def lightning_cli_class():
-    """The LightningCLI subclass with vipr's run-folder layout (docs/design.md, "Run folders").
+class RunFolderSaveConfig(SaveConfigCallback):
+    """Saves the resolved config of a fit as ``<run folder>/config.yaml`` (other commands:
+    in their log folder), overwriting, so that a requeued job reruns into its folder."""
 
-    ``trainer.default_root_dir`` is the run folder ``runs/<name>/``: ``config.yaml`` (of the
-    fit), ``checkpoints/last.ckpt``, ``metrics.json`` and ``predictions/`` sit directly in it.
-    Unless a logger is configured, a CSVLogger writes ``logs/<command>/version_N/metrics.csv``
-    there, a new version per run, so that a resumed or test run never overwrites the metrics
-    of an earlier one, and a WandbLogger writes an offline run under ``wandb/`` (see
-    :mod:`vipr.orchestration.loggers`; ``WANDB_MODE=disabled`` leaves it out).
-    """
-    from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
-    from lightning.pytorch.callbacks import ModelCheckpoint
-    from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
+    def setup(self, trainer, pl_module, stage: str) -> None:
+        if self.already_saved:
+            return
+        folder = Path(trainer.default_root_dir if stage == "fit" else trainer.log_dir)
+        if trainer.is_global_zero:
+            folder.mkdir(parents=True, exist_ok=True)
+            self.parser.save(self.config, str(folder / self.config_filename), skip_none=False,
+                             overwrite=True, multifile=self.multifile)
+        self.already_saved = True
 
-    from vipr.callbacks import NonFiniteGuard, ResumeCheckpoint
-    from vipr.data.settings import DatasetSettings
-    from vipr.orchestration.checkpoint_io import AtomicCheckpointIO, check_checkpoint_stage, resolve_ckpt_path
-    from vipr.orchestration.loggers import RunImages, default_loggers
 
-    class RunFolderSaveConfig(SaveConfigCallback):
-        """Saves the resolved config of a fit as ``<run folder>/config.yaml`` (other commands:
-        in their log folder), overwriting, so that a requeued job reruns into its folder."""
+class ViprArgumentParser(OneLineErrors, LightningArgumentParser):
+    """Parse errors as one :class:`ConfigError` line naming the key (no usage block, no traceback)."""
 
-        def setup(self, trainer, pl_module, stage: str) -> None:
-            if self.already_saved:
-                return
-            folder = Path(trainer.default_root_dir if stage == "fit" else trainer.log_dir)
-            if trainer.is_global_zero:
-                folder.mkdir(parents=True, exist_ok=True)
-                self.parser.save(self.config, str(folder / self.config_filename), skip_none=False,
-                                 overwrite=True, multifile=self.multifile)
-            self.already_saved = True
 
-    class ViprArgumentParser(OneLineErrors, LightningArgumentParser):
-        """Parse errors as one :class:`ConfigError` line naming the key (no usage block, no traceback)."""
+class ViprCLI(LightningCLI):
+    def add_arguments_to_parser(self, parser) -> None:
+        # The dataset section every stage of a dataset shares (configs/datasets/), handed to
+        # the data module's `dataset` argument (a data module without one ignores it).
+        parser.add_argument("--dataset", type=DatasetSettings, default=DatasetSettings(),
+                            help="the dataset: root, format, scenes, image sizes, flow, validation split "
+                                 "(a file of configs/datasets/, or --dataset.root DIR …)")
+        parser.link_arguments("dataset", "data.init_args.dataset")
+        # Always present, so every stage writes checkpoints/last.ckpt at every epoch end, on
+        # a time interval and when stopped (vipr.callbacks.ResumeCheckpoint).
+        parser.add_lightning_class_args(ResumeCheckpoint, "checkpoint")
+        # Always present too: a NaN/Inf loss or gradient stops (or skips) its step, named.
+        parser.add_lightning_class_args(NonFiniteGuard, "nonfinite")
 
-    class ViprCLI(LightningCLI):
-        def add_arguments_to_parser(self, parser) -> None:
-            # The dataset section every stage of a dataset shares (configs/datasets/), handed to
-            # the data module's `dataset` argument (a data module without one ignores it).
-            parser.add_argument("--dataset", type=DatasetSettings, default=DatasetSettings(),
-                                help="the dataset: root, format, scenes, image sizes, flow, validation split "
-                                     "(a file of configs/datasets/, or --dataset.root DIR …)")
-            parser.link_arguments("dataset", "data.init_args.dataset")
-            # Always present, so every stage writes checkpoints/last.ckpt at every epoch end, on
-            # a time interval and when stopped (vipr.callbacks.ResumeCheckpoint).
-            parser.add_lightning_class_args(ResumeCheckpoint, "checkpoint")
-            # Always present too: a NaN/Inf loss or gradient stops (or skips) its step, named.
-            parser.add_lightning_class_args(NonFiniteGuard, "nonfinite")
+    def instantiate_trainer(self, **kwargs):
+        trainer_config = self._get(self.config_init, "trainer", default={})
+        root = Path(trainer_config.get("default_root_dir") or "runs/default")
+        callbacks = [self._get(self.config_init, key) for key in self._parser(self.subcommand).callback_keys]
+        if trainer_config.get("logger") in (None, True):
+            # CSV and wandb offline (vipr/loggers.py); the images callback logs the run's plots.
+            trainer_config["logger"] = default_loggers(root, self.subcommand or "run")
+            callbacks.append(RunImages())
+        for callback in callbacks:
+            if isinstance(callback, ModelCheckpoint) and callback.dirpath is None:
+                callback.dirpath = str(root / "checkpoints")
+        if trainer_config.get("enable_checkpointing") is False:
+            callbacks = [callback for callback in callbacks if not isinstance(callback, ModelCheckpoint)]
+        # Atomic, fsynced checkpoint writes in the run folder, weights-only loads
+        # (vipr.orchestration.checkpoint_io), unless the config brings its own CheckpointIO plugin.
+        plugins = trainer_config.get("plugins") or []
+        plugins = list(plugins) if isinstance(plugins, (list, tuple)) else [plugins]
+        if not any(isinstance(plugin, CheckpointIO) for plugin in plugins):
+            trainer_config["plugins"] = [*plugins, AtomicCheckpointIO()]
+        # Lightning's own instantiate_trainer, with the callback list decided above.
+        return self._instantiate_trainer({**trainer_config, **kwargs}, callbacks)
 
-        def instantiate_trainer(self, **kwargs):
-            trainer_config = self._get(self.config_init, "trainer", default={})
-            root = Path(trainer_config.get("default_root_dir") or "runs/default")
-            callbacks = [self._get(self.config_init, key) for key in self._parser(self.subcommand).callback_keys]
-            if trainer_config.get("logger") in (None, True):
-                # CSV and wandb offline (vipr/loggers.py); the images callback logs the run's plots.
-                trainer_config["logger"] = default_loggers(root, self.subcommand or "run")
-                callbacks.append(RunImages())
-            for callback in callbacks:
-                if isinstance(callback, ModelCheckpoint) and callback.dirpath is None:
-                    callback.dirpath = str(root / "checkpoints")
-            if trainer_config.get("enable_checkpointing") is False:
-                callbacks = [callback for callback in callbacks if not isinstance(callback, ModelCheckpoint)]
-            # Atomic, fsynced checkpoint writes in the run folder, weights-only loads
-            # (vipr.orchestration.checkpoint_io), unless the config brings its own CheckpointIO plugin.
-            plugins = trainer_config.get("plugins") or []
-            plugins = list(plugins) if isinstance(plugins, (list, tuple)) else [plugins]
-            if not any(isinstance(plugin, CheckpointIO) for plugin in plugins):
-                trainer_config["plugins"] = [*plugins, AtomicCheckpointIO()]
-            # Lightning's own instantiate_trainer, with the callback list decided above.
-            return self._instantiate_trainer({**trainer_config, **kwargs}, callbacks)
+    def instantiate_classes(self) -> None:
+        # jsonargparse wraps an error raised in a model's or data module's __init__ (a
+        # ConfigError naming the bad value) into a ValueError about union subtypes; show ours.
+        try:
+            super().instantiate_classes()
+        except (ValueError, TypeError) as error:
+            cause = error.__cause__
+            while cause is not None and not isinstance(cause, ViprError):
+                cause = cause.__cause__
+            if cause is None:
+                raise
+            raise cause from None
 
-        def instantiate_classes(self) -> None:
-            # jsonargparse wraps an error raised in a model's or data module's __init__ (a
-            # ConfigError naming the bad value) into a ValueError about union subtypes; show ours.
-            try:
-                super().instantiate_classes()
-            except (ValueError, TypeError) as error:
-                cause = error.__cause__
-                while cause is not None and not isinstance(cause, ViprError):
-                    cause = cause.__cause__
-                if cause is None:
-                    raise
-                raise cause from None
+    def _parse_ckpt_path(self) -> None:
+        # Lightning reads an explicit ckpt_path here (weights-only) and replaces the configured
+        # model class and arguments by the checkpoint's own: a fit of the APR given an RPR
+        # checkpoint would silently train an RPR. Refuse another stage's checkpoint first,
+        # and a missing, pickled or unreadable file with a one-line error.
+        subcommand = self.config.get("subcommand")
+        ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
+        if ckpt_path is not None and ckpt_path not in ("last", "best", "hpc"):
+            check_checkpoint_stage(ckpt_path, self.config[subcommand].get("model"))
+        super()._parse_ckpt_path()
 
-        def _parse_ckpt_path(self) -> None:
-            # Lightning reads an explicit ckpt_path here (weights-only) and replaces the configured
-            # model class and arguments by the checkpoint's own: a fit of the APR given an RPR
-            # checkpoint would silently train an RPR. Refuse another stage's checkpoint first,
-            # and a missing, pickled or unreadable file with a one-line error.
-            subcommand = self.config.get("subcommand")
-            ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
-            if ckpt_path is not None and ckpt_path not in ("last", "best", "hpc"):
-                check_checkpoint_stage(ckpt_path, self.config[subcommand].get("model"))
-            super()._parse_ckpt_path()
-
-        def _prepare_subcommand_kwargs(self, subcommand: str) -> dict:
-            kwargs = super()._prepare_subcommand_kwargs(subcommand)
-            if "ckpt_path" in kwargs:
-                # `last` also considers SLURM hpc checkpoints; see vipr.orchestration.checkpoint_io.
-                kwargs["ckpt_path"] = resolve_ckpt_path(self.trainer, subcommand, kwargs["ckpt_path"])
-            return kwargs
-
-    ViprCLI.parser_class_default = ViprArgumentParser
-    return ViprCLI, RunFolderSaveConfig
+    def _prepare_subcommand_kwargs(self, subcommand: str) -> dict:
+        kwargs = super()._prepare_subcommand_kwargs(subcommand)
+        if "ckpt_path" in kwargs:
+            # `last` also considers SLURM hpc checkpoints; see vipr.orchestration.checkpoint_io.
+            kwargs["ckpt_path"] = resolve_ckpt_path(self.trainer, subcommand, kwargs["ckpt_path"])
+        return kwargs
 
 
 def run_lightning_cli(args: list[str] | None, run: bool = True):
@@ -141,27 +135,22 @@ def run_lightning_cli(args: list[str] | None, run: bool = True):
     the console script passes None. With ``run=False`` there is no subcommand in ``args``:
     model, data and trainer are only instantiated (the config tests do that).
     """
-    from jsonargparse import set_parsing_settings
-    from lightning.pytorch import LightningDataModule, LightningModule
-    from lightning.pytorch.utilities.exceptions import SIGTERMException
-
     # "omegaconf+" resolves ${...} once all --config files are merged, so an overlay can refer
     # to a key that another file sets; written as ${trainer.max_epochs}, without the subcommand.
     set_parsing_settings(omegaconf_absolute_to_relative_paths=True)
-    cli_class, save_config_class = lightning_cli_class()
     try:
-        return cli_class(
+        return ViprCLI(
             LightningModule,
             LightningDataModule,
-            save_config_callback=save_config_class,
-            parser_class=cli_class.parser_class_default,
+            save_config_callback=RunFolderSaveConfig,
+            parser_class=ViprArgumentParser,
             subclass_mode_model=True,
             subclass_mode_data=True,
             args=args,
             parser_kwargs={
                 "parser_mode": "omegaconf+",
                 "prog": "vipr",
-                **({command: {"default_config_files": [str(DEFAULTS)]} for command in LIGHTNING_COMMANDS}
+                **({command: {"default_config_files": [str(DEFAULTS)]} for command in COMMANDS}
                    if run else {"default_config_files": [str(DEFAULTS)]}),
             },
             run=run,

@@ -124,8 +124,8 @@ class APRModule(AbsolutePoseStage):
         """Re-estimate the encoder's batch-norm running statistics on training batches.
 
         Running averages lag behind weights that still change quickly (short schedules, a
-        network trained from scratch): on the quickstart data, evaluating with them gave 101°
-        median orientation error where batch statistics gave 25°. A cumulative average over
+        network trained from scratch): evaluated with them, a network that trained well looks
+        broken (README, "APR"). A cumulative average over
         ``batchnorm_batches`` freshly augmented training batches, with the final weights, fixes
         that (as torch.optim.swa_utils.update_bn does after weight averaging).
         """
@@ -173,4 +173,3 @@ class APRModule(AbsolutePoseStage):
         """The encoder at ``backbone_learning_rate``, the heads (and LSTM) at ``learning_rate``."""
         return encoder_and_rest(self, self.network.encoder, self.hparams.backbone_learning_rate or self.hparams.learning_rate,
                                 self.hparams.learning_rate)
-

@@ -111,4 +111,3 @@ def load_stage(path: str | Path, module_class: type, *, key: str, map_location: 
         raise ConfigError(f"{key} {path}: weights do not fit the {module_class.stage} network "
                           f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
     return module.to(map_location).eval()
-

@@ -1,7 +1,7 @@
 """Collecting per-frame predictions, summarising them and writing the stage artifacts.
 
 Each evaluated frame is identified by (sequence, frame index). The artifacts follow
-DESIGN.md §5: ``predictions/<split>.csv`` with ``sequence,frame,x,y,z,qw,qx,qy,qz`` and
+docs/design.md §5: ``predictions/<split>.csv`` with ``sequence,frame,x,y,z,qw,qx,qy,qz`` and
 ``metrics.json`` with ``position_median_m``, ``orientation_median_deg`` and ``sequences``.
 """
 
@@ -13,10 +13,11 @@ from pathlib import Path
 
 import torch
 
+from vipr.core.files import atomic_write_json, atomic_write_text
 from vipr.core.geometry import median_summary, orientation_error_deg, position_error, quaternion_hemisphere, quaternion_normalize
 
 AXES = ("x", "y", "z")
-from vipr.core.files import atomic_write_json, atomic_write_text
+
 
 class PoseEvaluation:
     """Accumulates predicted and true poses of frames, then summarises them as medians."""

@@ -1,7 +1,7 @@
 """RPR stage (paper §3.2): the LightningModule that trains :class:`RelativePoseNet` on zone features.
 
 Targets are the relative poses of the window's three pairs, each in the first camera's frame
-(DESIGN.md §2): ``Δp = R_nᵀ (p_{n+1} − p_n)``, ``Δq = q_n⁻¹ ⊗ q_{n+1}``. The loss is
+(docs/design.md §2): ``Δp = R_nᵀ (p_{n+1} − p_n)``, ``Δq = q_n⁻¹ ⊗ q_{n+1}``. The loss is
 ``α₂‖Δp̂ − Δp‖₂ + β₂‖Δq̂ − Δq/‖Δq‖‖₂`` (paper eq. 4); β₂ is the weight users grid-search.
 """
 

@@ -4,7 +4,7 @@ No public dataset can be downloaded everywhere vipr runs, so the quickstart, the
 benchmarks run on data this package renders: warehouse halls after the paper's Industry dataset
 (§4.1: high racks with goods, pillars, open areas, plain white and black walls, volatile objects,
 light changes, motion blur) and a 7-Scenes-like room, written in the 7-Scenes layout
-(DESIGN.md §3) with exact depth and camera-to-world poses.
+(docs/design.md §3) with exact depth and camera-to-world poses.
 
 Modules, one concept each: ``patterns`` (noise, stripes, digits), ``materials`` (textures and
 lighting), ``scene`` (boxes container and builder), ``layouts`` (the warehouse and the room),

@@ -1,6 +1,6 @@
 """Rendering: pinhole rays through every pixel centre, cast against the scene, shaded.
 
-A pixel's ray goes through its centre (integer ``(u, v)``, DESIGN.md §2) with the camera-frame
+A pixel's ray goes through its centre (integer ``(u, v)``, docs/design.md §2) with the camera-frame
 direction ``((u - cx)/fx, (v - cy)/fy, 1)``: normalised to camera-z 1, so the ray parameter of
 the hit *is* the z-depth that depth images store. Colour is the albedo of the hit point times
 the illumination at it (materials.py), both functions of the point and its face only; hence the

@@ -1,6 +1,6 @@
 """Scenes as sets of axis-aligned boxes: the container and its builder.
 
-World frame: metres, z up, floor at z = 0 (DESIGN.md §2). Every surface of a scene (floor, wall
+World frame: metres, z up, floor at z = 0 (docs/design.md §2). Every surface of a scene (floor, wall
 panels, ceiling strips, rack uprights, beams, goods, pillars, furniture) is an axis-aligned box
 with a material (materials.py) and a few attributes that its texture reads: a base colour, a
 printed number and a pattern seed. Boxes are grouped (one rack bay, one wall, one pillar) so that

@@ -1,4 +1,4 @@
-"""Writing the 7-Scenes layout (DESIGN.md §3), all or nothing.
+"""Writing the 7-Scenes layout (docs/design.md §3), all or nothing.
 
 ``OUT/<scene>/seq-XX/frame-XXXXXX.{color.png, depth.png, pose.txt}``, ``TrainSplit.txt`` and
 ``TestSplit.txt`` (``sequenceN`` lines), ``intrinsics.json``, ``sequences.json``, and
