@@ -1,9 +1,10 @@
 # The built-in synthetic warehouse: vipr synth --preset quickstart --out data/quickstart (160×120 frames).
 root: data/quickstart
-# The APR family sees 64² centre crops of frames resized to a 72-pixel short side: small enough
-# for a CPU. The flow (RPR, E2E) runs on the whole 160×120 frames.
-short_side: 72
-crop: 64
+# The APR family sees whole frames resized to 64×48: small enough for a CPU, and the whole view
+# carries more of the map than a square centre crop (benchmarks/README.md, "The quickstart APR").
+# The flow (RPR, E2E) runs on the whole 160×120 frames.
+short_side: 48
+crop: null
 flow:
   backend: dis
   options: {preset: medium}

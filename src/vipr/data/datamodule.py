@@ -112,6 +112,8 @@ class PoseDataModule(LightningDataModule):
             crop's field of view; see :mod:`vipr.data.augmentation`).
         crop_shift: largest random shift of the training crop, as a fraction of the image size.
         color_jitter: strength of brightness, contrast and saturation jitter.
+        lighting: also imitate other light in training: colour temperature, a lighting gradient,
+            sensor noise (:class:`~vipr.data.augmentation.WindowAugmentation`).
         image_frames: window indices (0-3) whose images to load; None: what the stage asks for
             (its ``inputs``). Give it where no stage is attached (tools, tests).
         zones: whether to load zone features; None: what the stage asks for.
@@ -126,6 +128,7 @@ class PoseDataModule(LightningDataModule):
         crop_scale: tuple[float, float] = (1.0, 1.1),
         crop_shift: float = 0.03,
         color_jitter: float = 0.3,
+        lighting: bool = False,
         image_frames: list[int] | None = None,
         zones: bool | None = None,
     ):
@@ -135,7 +138,7 @@ class PoseDataModule(LightningDataModule):
                               "(dataset: configs/datasets/<name>.yaml)")
         if image_frames is not None and any(not 0 <= index < WINDOW_SIZE for index in image_frames):
             raise ConfigError(f"data.image_frames must be indices 0-{WINDOW_SIZE - 1}, got {image_frames}")
-        if dataset.short_side is not None and dataset.short_side < dataset.crop:
+        if dataset.short_side is not None and dataset.crop is not None and dataset.short_side < dataset.crop:
             raise ConfigError(f"dataset.short_side ({dataset.short_side}) must be at least dataset.crop ({dataset.crop})")
         if not 0.0 <= dataset.holdout_fraction < 1.0:
             raise ConfigError(f"dataset.holdout_fraction must be in [0, 1), got {dataset.holdout_fraction}")
@@ -157,12 +160,14 @@ class PoseDataModule(LightningDataModule):
         self.crop_scale = tuple(crop_scale)
         self.crop_shift = crop_shift
         self.color_jitter = color_jitter
+        self.lighting = lighting
+        self.image_size: list[int] | None = None  # (H, W) of the encoder's input, once read
         self.requested = (None if image_frames is None else tuple(image_frames), zones)
         self.image_frames = list(image_frames) if image_frames is not None else [0, 1, 2]
         self.zones = bool(zones)
         self.augmentation = WindowAugmentation(
             dataset.crop, scale=tuple(crop_scale), shift=crop_shift, brightness=color_jitter, contrast=color_jitter,
-            saturation=color_jitter, hue=min(color_jitter, 0.1) / 5,
+            saturation=color_jitter, hue=min(color_jitter, 0.1) / 5, lighting=lighting,
         )
         self.statistics: TrainingStatistics | None = None
         self.sequences: dict[str, list[Sequence]] = {}
@@ -203,6 +208,7 @@ class PoseDataModule(LightningDataModule):
             self.sequences["train"], self.sequences["validation"] = train, validation
             if self.statistics is None and self.image_frames:
                 self.statistics = self._statistics(train)
+            self._read_image_size(train)
             self._prepare_flow(["train", "validation"])
         if stage in ("test", "predict") and "test" not in self.sequences:
             self.sequences["test"] = self._read("test")
@@ -211,6 +217,12 @@ class PoseDataModule(LightningDataModule):
                 # are for models that have none.
                 self.statistics = self._statistics(self._read("train"))
             self._prepare_flow(["test"])
+
+    def _read_image_size(self, sequences: list[Sequence]) -> None:
+        """The encoder input's ``(H, W)``: the crop, or the first frame resized (one image read)."""
+        if self.image_size is None and self.image_frames and sequences:
+            height, width = load_rgb(sequences[0].images[0], self.short_side).shape[-2:]
+            self.image_size = [self.crop, self.crop] if self.crop is not None else [height, width]
 
     def _prepare_flow(self, splits: list[str]) -> None:
         """Index every frame's digest (and, for network backends, fill the cache) before any worker starts."""
@@ -353,9 +365,11 @@ class PoseDataModule(LightningDataModule):
             "image_frames": list(self.image_frames),
             "short_side": self.short_side,
             "crop": self.crop,
+            "image_size": self.image_size,
             "crop_scale": list(self.crop_scale),
             "crop_shift": self.crop_shift,
             "color_jitter": self.color_jitter,
+            "lighting": self.lighting,
             "validation": self.validation,
             "holdout_fraction": self.holdout_fraction,
             "flow": dataclasses.asdict(self.flow) if self.zones else None,

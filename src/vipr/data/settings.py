@@ -35,7 +35,8 @@ class DatasetSettings:
         scenes: scenes (sub-folders) to use; None for all.
         short_side: images are resized so that their shorter side has this length (pixels);
             None keeps the stored size.
-        crop: side of the square centre crop the APR family sees (paper: 224).
+        crop: side of the square centre crop the APR family sees (paper: 224); None: the whole
+            resized frame.
         flow: the RPR's optical flow (backend, weights, preprocessing); None: the default
             backend (DIS) on whole frames.
         validation: ``holdout`` (the tail of each training sequence), ``test`` (the test split,
@@ -53,7 +54,7 @@ class DatasetSettings:
     format: Format = "7scenes"
     scenes: list[str] | None = None
     short_side: int | None = 256
-    crop: int = 224
+    crop: int | None = 224
     flow: FlowSettings = field(default_factory=FlowSettings)
     validation: Validation = "holdout"
     holdout_fraction: float = 0.1

@@ -222,7 +222,9 @@ class StageInputsDataModule(LightningDataModule):
         found = []
         for stage, path in (("apr", self.apr_checkpoint), ("rpr", self.rpr_checkpoint)):
             key = f"data.{stage}_checkpoint"
-            found.append(data_settings(read_stage_checkpoint(path, stage, key=key), key=key, path=path))
+            checkpoint = read_stage_checkpoint(path, stage, key=key)
+            frames = checkpoint.get("hyper_parameters", {}).get("frames", 3)
+            found.append({**data_settings(checkpoint, key=key, path=path), "frames": frames})
         return found[0], found[1]
 
     def frames(self) -> PoseDataModule:
@@ -237,14 +239,15 @@ class StageInputsDataModule(LightningDataModule):
                               f"{apr['validation']}/{apr['holdout_fraction']}; use the same split")
         if rpr.get("flow") is None:
             raise ConfigError(f"data.rpr_checkpoint {self.rpr_checkpoint}: a stage trained without zone features")
-        if sorted(apr["image_frames"]) != [0, 1, 2]:
-            raise ConfigError(f"data.apr_checkpoint {self.apr_checkpoint}: a {len(apr['image_frames'])}-frame model; "
+        if apr.get("frames", 3) != 3:
+            raise ConfigError(f"data.apr_checkpoint {self.apr_checkpoint}: a {apr['frames']}-frame model; "
                               "the PE needs the 3-frame APR (model.frames: 3)")
         settings = DatasetSettings(**{**self.dataset.to_dict(), "short_side": apr["short_side"], "crop": apr["crop"],
                                       "flow": FlowSettings(**rpr["flow"])})
         self._frames = PoseDataModule(settings, batch_size=self.prediction_batch_size, augment=False,
                                       crop_scale=tuple(apr["crop_scale"]), crop_shift=apr["crop_shift"],
-                                      color_jitter=apr["color_jitter"], image_frames=[0, 1, 2], zones=True)
+                                      color_jitter=apr["color_jitter"], lighting=apr.get("lighting", False),
+                                      image_frames=[0, 1, 2], zones=True)
         return self._frames
 
     def _device(self) -> torch.device:

@@ -5,8 +5,8 @@
 writes into ``--out``:
 
 =====================  ================================================================================
-``apr_encoder.pt2``    ``(N, 3, crop, crop)`` centre-cropped RGB in [0, 1] → ``(N, 1024)`` (normalisation inside)
-``apr_heads.pt2``      ``(B, 3, 1024)`` features of t-1, t, t+1 → ``p (B, 3, 3)`` metres, ``q (B, 3, 4)``
+``apr_encoder.pt2``    ``(N, 3, H, W)`` centre-cropped RGB in [0, 1] → ``(N, F)`` features (normalisation inside)
+``apr_heads.pt2``      ``(B, 3, F)`` features of t-1, t, t+1 → ``p (B, 3, 3)`` metres, ``q (B, 3, 4)``
 ``rpr.pt2``            ``(B, 3, 512)`` zone features (pixels) → ``Δp (B, 3, 3)``, ``Δq (B, 3, 4)``
 ``pe.pt2``             ``p, q, Δp, Δq`` → ``p_t (B, 3)`` metres, ``q_t (B, 4)`` (w, x, y, z)
 ``vipr_export.json``   the preprocessing (sizes, crop, flow backend and settings), shapes, conventions
@@ -36,7 +36,6 @@ from torch.export import Dim
 from vipr.flow.zones import ZONES, feature_size
 from vipr.inference.streaming import LATENCY_FRAMES, StreamingViPR
 from vipr.core.files import atomic_write_bytes, atomic_write_json
-from vipr.nets.apr import FEATURE_SIZE
 
 NAMES = ("apr_encoder", "apr_heads", "rpr", "pe")
 MANIFEST = "vipr_export.json"
@@ -44,11 +43,12 @@ MANIFEST = "vipr_export.json"
 
 def example_inputs(vipr: StreamingViPR, batch: int = 2) -> dict[str, tuple[torch.Tensor, ...]]:
     """Example inputs of each exported program (random; batch 2 so that the batch stays dynamic)."""
-    device, crop = vipr.device, vipr.settings.crop
+    device, settings = vipr.device, vipr.settings
+    height, width = (settings.crop, settings.crop) if settings.crop is not None else settings.image_size
     q = torch.nn.functional.normalize(torch.randn(batch, 3, 4, device=device), dim=-1)
     return {
-        "apr_encoder": (torch.rand(batch, 3, crop, crop, device=device),),
-        "apr_heads": (torch.randn(batch, 3, FEATURE_SIZE, device=device),),
+        "apr_encoder": (torch.rand(batch, 3, height, width, device=device),),
+        "apr_heads": (torch.randn(batch, 3, vipr.encoder.encoder.features, device=device),),
         "rpr": (torch.randn(batch, 3, feature_size(ZONES), device=device),),
         "pe": (torch.randn(batch, 3, 3, device=device), q, 0.1 * torch.randn(batch, 3, 3, device=device), q),
     }

@@ -23,17 +23,21 @@ class InputSettings:
     Attributes:
         short_side: APR frames are resized so that their shorter side has this length (area
             filter, :func:`vipr.data.images.load_rgb`); None keeps the size.
-        crop: side of the APR's centre crop (``WindowAugmentation(train=False)``).
+        crop: side of the APR's centre crop (``WindowAugmentation(train=False)``); None: the whole
+            resized frame.
         flow: the RPR run's flow section (backend, weights, options, its own short_side and crop,
             units).
+        image_size: ``(H, W)`` of the encoder's input (the crop, or the resized frame), where known.
     """
 
     short_side: int | None
-    crop: int
+    crop: int | None
     flow: FlowSettings
+    image_size: tuple[int, int] | None = None
 
     def to_dict(self) -> dict:
-        return {"short_side": self.short_side, "crop": self.crop, "flow": dataclasses.asdict(self.flow)}
+        return {"short_side": self.short_side, "crop": self.crop, "image_size": self.image_size,
+                "flow": dataclasses.asdict(self.flow)}
 
 
 def stage_settings(path: str | Path, stage: str, *, key: str) -> dict:
@@ -47,7 +51,9 @@ def input_settings(apr_checkpoint: str | Path, rpr_checkpoint: str | Path) -> In
     rpr = stage_settings(rpr_checkpoint, "rpr", key="rpr_checkpoint")
     if rpr.get("flow") is None:
         raise ConfigError(f"rpr_checkpoint {rpr_checkpoint}: a stage trained without zone features")
-    return InputSettings(short_side=apr.get("short_side"), crop=int(apr["crop"]), flow=FlowSettings(**rpr["flow"]))
+    size = apr.get("image_size")
+    return InputSettings(short_side=apr.get("short_side"), crop=apr.get("crop"), flow=FlowSettings(**rpr["flow"]),
+                         image_size=tuple(size) if size else None)
 
 
 def pe_stage_checkpoints(pe_checkpoint: str | Path) -> tuple[str, str]:

@@ -3,9 +3,10 @@
 Each wraps a trained stage module and applies exactly what that module's own ``forward`` applies
 around its network, so that splitting the APR into encoder and heads changes no number:
 
-* :class:`EncoderStage`: ``(N, 3, crop, crop)`` centre-cropped RGB in [0, 1] → ``(N, 1024)``
-  GoogLeNet features, after the APR's ``image_mean``/``image_std`` normalisation (paper §3.1).
-* :class:`HeadsStage`: the three per-position heads on cached features ``(B, 3, 1024)`` →
+* :class:`EncoderStage`: ``(N, 3, H, W)`` centre-cropped RGB in [0, 1] → ``(N, features)`` encoder
+  features, after the APR's normalisation (its training images' ``image_mean``/``image_std``,
+  paper §3.1, or per image).
+* :class:`HeadsStage`: the three per-position heads on cached features ``(B, 3, features)`` →
   ``p (B, 3, 3)`` metres (``position_mean + position_scale · p``, as ``APRModule.forward``),
   ``q (B, 3, 4)`` (w, x, y, z), unnormalised.
 * :class:`RPRStage`: zone features ``(B, 3, 512)`` in pixels → ``Δp (B, 3, 3)`` metres in each
@@ -18,17 +19,22 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from vipr.stages.apr import standardise_each
+
 
 class EncoderStage(nn.Module):
-    """The APR's normalisation and shared GoogLeNet encoder: ``(N, 3, crop, crop)`` in [0, 1] → ``(N, 1024)``."""
+    """The APR's normalisation and shared encoder: ``(N, 3, H, W)`` in [0, 1] → ``(N, features)``."""
 
     def __init__(self, apr: nn.Module):
         super().__init__()
         self.encoder = apr.network.encoder
+        self.per_image = apr.hparams.get("normalization", "dataset") == "image"
         self.register_buffer("image_mean", apr.image_mean.detach().clone().view(1, 3, 1, 1))
         self.register_buffer("image_std", apr.image_std.detach().clone().view(1, 3, 1, 1))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
+        if self.per_image:
+            return self.encoder(standardise_each(images))
         return self.encoder((images - self.image_mean) / self.image_std)
 
 

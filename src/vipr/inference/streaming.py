@@ -23,6 +23,7 @@ fills (:meth:`vipr.flow.cache.FlowCache.zone_features_from_files`).
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -117,8 +118,7 @@ class StreamingViPR:
         rpr = load_stage(rpr_checkpoint, RPRModule, key="rpr_checkpoint")
         settings = input_settings(apr_checkpoint, rpr_checkpoint)
         if flow_weights is not None:
-            settings = InputSettings(settings.short_side, settings.crop,
-                                     type(settings.flow)(**{**settings.flow.__dict__, "weights": flow_weights}))
+            settings = dataclasses.replace(settings, flow=dataclasses.replace(settings.flow, weights=flow_weights))
         vipr = cls(apr, rpr, pe, settings, device=device, overlap=overlap)
         vipr.checkpoints = {"pe": str(pe_checkpoint), "apr": str(apr_checkpoint), "rpr": str(rpr_checkpoint)}
         return vipr
@@ -141,6 +141,8 @@ class StreamingViPR:
         image = resized_rgb(bgr, self.settings.short_side)
         crop = self.settings.crop
         height, width = image.shape[-2:]
+        if crop is None:
+            return image[None].to(self.device).float().div_(255.0)
         if height < crop or width < crop:
             raise ValueError(f"frame {width}×{height} after resizing to short side {self.settings.short_side} "
                              f"is smaller than the APR crop {crop}")

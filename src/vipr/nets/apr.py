@@ -1,55 +1,78 @@
-"""The absolute pose regression network (paper §3.1): a time-distributed PoseNet on GoogLeNet.
+"""The absolute pose regression network (paper §3.1): a time-distributed PoseNet.
 
-A GoogLeNet encoder, shared across time, turns each of the frames t-1, t, t+1 into a 1024-d
-feature; one 2048-unit dense head per frame regresses that frame's pose (p, q). With
-``frames=1`` this is PoseNet (Kendall et al., the paper's Table 1 baseline); with
-``temporal="lstm"`` an LSTM runs over the frames' features before the heads (the paper's
-APR+LSTM baseline).
+An image encoder (the paper's GoogLeNet, or a lighter torchvision network for CPU configs),
+shared across time, turns each of the frames t-1, t, t+1 into a feature; one 2048-unit dense head
+per frame regresses that frame's pose (p, q). With ``frames=1`` this is PoseNet (Kendall et al.,
+the paper's Table 1 baseline); with ``temporal="lstm"`` an LSTM runs over the frames' features
+before the heads (the paper's APR+LSTM baseline).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Callable, Literal
 
 import torch
+import torchvision
 from torch import nn
-from torchvision.models import googlenet
 
 from vipr.core.errors import ConfigError
 from vipr.core.weights import load_weights_file
 
-FEATURE_SIZE = 1024
+Backbone = Literal["googlenet", "resnet18", "resnet34", "mobilenet_v3_small"]
 
 
-def load_googlenet_weights(network: nn.Module, path: str | Path) -> None:
-    """Load ImageNet GoogLeNet weights from a local file into ``network``.
+@dataclass(frozen=True)
+class BackboneSpec:
+    """A torchvision classification network used up to its global pool."""
 
-    Accepts torchvision's ``googlenet-*.pth`` (a plain state dict) or a dict holding one under
-    ``state_dict``. The classifier (``fc``) and auxiliary heads (``aux1``, ``aux2``) are not used
-    by the pose regressor; every other key must be present with the right shape.
+    build: Callable[..., nn.Module]
+    features: int
+    classifier: str  # the attribute replaced by an identity
+    unused: tuple[str, ...]  # top-level weights an ImageNet file holds that the encoder drops
+
+
+BACKBONES: dict[str, BackboneSpec] = {
+    "googlenet": BackboneSpec(lambda: torchvision.models.googlenet(weights=None, aux_logits=False, init_weights=True),
+                              1024, "fc", ("fc", "aux1", "aux2")),
+    "resnet18": BackboneSpec(lambda: torchvision.models.resnet18(weights=None), 512, "fc", ("fc",)),
+    "resnet34": BackboneSpec(lambda: torchvision.models.resnet34(weights=None), 512, "fc", ("fc",)),
+    "mobilenet_v3_small": BackboneSpec(lambda: torchvision.models.mobilenet_v3_small(weights=None), 576,
+                                       "classifier", ("classifier",)),
+}
+# The paper's encoder's feature width (GoogLeNet).
+FEATURE_SIZE = BACKBONES["googlenet"].features
+
+
+class Encoder(nn.Module):
+    """A torchvision network up to its global average pool: ``(N, 3, H, W) → (N, features)``.
+
+    Inputs are normalised images (the APR stage does that: the training images' per-channel mean
+    subtracted and scaled by their deviation, paper §3 "the mean is subtracted", or per image).
+    GoogLeNet with ImageNet weights also applies torchvision's ``transform_input``, which maps
+    such inputs to the range those weights were trained on.
+
+    Args:
+        backbone: ``googlenet`` (the paper's), ``resnet18``, ``resnet34`` or ``mobilenet_v3_small``.
+        pretrained: a local file of torchvision's ImageNet weights for that network, or None.
     """
-    load_weights_file(network, path, key="model.pretrained_backbone",
-                      expected="torchvision's googlenet-*.pth", ignore=("fc", "aux1", "aux2"))
 
-
-class GoogLeNetEncoder(nn.Module):
-    """GoogLeNet up to its global average pool: ``(N, 3, H, W) → (N, 1024)``.
-
-    Inputs are mean-subtracted images scaled to unit standard deviation per channel (the
-    DataModule does that, paper §3 "the mean is subtracted"). With ImageNet weights the network
-    also applies torchvision's ``transform_input``, which maps such inputs to the range the
-    weights were trained on.
-    """
-
-    def __init__(self, pretrained: str | None = None):
+    def __init__(self, backbone: Backbone = "googlenet", pretrained: str | Path | None = None):
         super().__init__()
-        network = googlenet(weights=None, aux_logits=False, init_weights=pretrained is None,
-                            transform_input=pretrained is not None)
-        network.dropout = nn.Identity()
-        network.fc = nn.Identity()
+        if backbone not in BACKBONES:
+            raise ConfigError(f"model.backbone {backbone!r}: expected one of {', '.join(BACKBONES)}")
+        spec = BACKBONES[backbone]
+        network = spec.build()
+        if backbone == "googlenet":
+            network.transform_input = pretrained is not None
+            network.dropout = nn.Identity()
+        setattr(network, spec.classifier, nn.Identity())
         if pretrained is not None:
-            load_googlenet_weights(network, pretrained)
+            load_weights_file(network, pretrained, key="model.pretrained_backbone",
+                              expected=f"torchvision's ImageNet {backbone} weights", ignore=spec.unused)
+        self.backbone = backbone
+        self.features = spec.features
         self.network = network
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
@@ -80,7 +103,8 @@ class AbsolutePoseNet(nn.Module):
         temporal: ``"none"`` (independent frames, the paper's APR) or ``"lstm"`` (an LSTM over
             the T features before the heads, the paper's APR+LSTM baseline).
         lstm_hidden: hidden units of that LSTM.
-        pretrained_backbone: local path of ImageNet GoogLeNet weights, or None for random init.
+        backbone: the encoder network (:class:`Encoder`).
+        pretrained_backbone: local path of its ImageNet weights, or None for random init.
     """
 
     def __init__(
@@ -91,17 +115,18 @@ class AbsolutePoseNet(nn.Module):
         dropout: float = 0.5,
         temporal: Literal["none", "lstm"] = "none",
         lstm_hidden: int = 256,
+        backbone: Backbone = "googlenet",
         pretrained_backbone: str | None = None,
     ):
         super().__init__()
         if frames < 1:
             raise ConfigError(f"frames must be >= 1, got {frames}")
         self.frames = frames
-        self.encoder = GoogLeNetEncoder(pretrained_backbone)
+        self.encoder = Encoder(backbone, pretrained_backbone)
         self.temporal = (
-            nn.LSTM(FEATURE_SIZE, lstm_hidden, batch_first=True) if temporal == "lstm" else None
+            nn.LSTM(self.encoder.features, lstm_hidden, batch_first=True) if temporal == "lstm" else None
         )
-        head_input = lstm_hidden if self.temporal is not None else FEATURE_SIZE
+        head_input = lstm_hidden if self.temporal is not None else self.encoder.features
         # One head per frame: "three separate dense layers (one for each pose)" (§3.1).
         self.heads = nn.ModuleList(PoseHead(head_input, head_width, dropout) for _ in range(frames))
 
@@ -110,7 +135,7 @@ class AbsolutePoseNet(nn.Module):
         if images.dim() != 5 or images.shape[1] != self.frames or images.shape[2] != 3:
             raise ValueError(f"images must have shape (B, {self.frames}, 3, H, W), got {tuple(images.shape)}")
         batch, frames = images.shape[:2]
-        return self.encoder(images.flatten(0, 1)).view(batch, frames, FEATURE_SIZE)
+        return self.encoder(images.flatten(0, 1)).view(batch, frames, self.encoder.features)
 
     def regress(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Poses from features ``(B, T, 1024)``: p ``(B, T, 3)``, q ``(B, T, 4)``."""

@@ -1,6 +1,6 @@
 """The end-to-end ViPR variant (paper §6, "Influence of RPR"): APR encoder ⊕ RPR LSTM → pose heads.
 
-The CNN-encoder output of the APR (1024 per frame) is concatenated with the RPR's LSTM output
+The CNN-encoder output of the APR (1024 per frame for GoogLeNet) is concatenated with the RPR's LSTM output
 for the pair that starts at that frame (``hidden`` per pair), and one dense head per frame
 regresses the absolute pose. Frames t-1, t, t+1 pair with (t-1,t), (t,t+1), (t+1,t+2).
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from vipr.nets.apr import FEATURE_SIZE, GoogLeNetEncoder, PoseHead
+from vipr.nets.apr import Backbone, Encoder, PoseHead
 
 
 class EndToEndPoseNet(nn.Module):
@@ -19,21 +19,22 @@ class EndToEndPoseNet(nn.Module):
     Args:
         head_width, dropout: the per-frame heads (as the APR's).
         rpr_hidden, rpr_layers: the RPR LSTM's widths (as :class:`~vipr.nets.rpr.RelativePoseNet`).
+        backbone: the APR's encoder network.
     """
 
     def __init__(self, *, head_width: int = 2048, dropout: float = 0.5, rpr_hidden: int = 64, rpr_layers: int = 3,
-                 zone_features: int = 512):
+                 zone_features: int = 512, backbone: Backbone = "googlenet"):
         super().__init__()
-        self.encoder = GoogLeNetEncoder(None)
+        self.encoder = Encoder(backbone)
         self.lstm = nn.LSTM(zone_features, rpr_hidden, num_layers=rpr_layers, batch_first=True)
-        self.heads = nn.ModuleList(PoseHead(FEATURE_SIZE + rpr_hidden, head_width, dropout) for _ in range(3))
+        self.heads = nn.ModuleList(PoseHead(self.encoder.features + rpr_hidden, head_width, dropout) for _ in range(3))
 
     def forward(self, images: torch.Tensor, zones: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if images.dim() != 5 or images.shape[1] != 3 or zones.shape[:2] != (images.shape[0], 3):
             raise ValueError(f"expected images (B, 3, 3, H, W) and zones (B, 3, F), got {tuple(images.shape)} "
                              f"and {tuple(zones.shape)}")
         batch = images.shape[0]
-        features = self.encoder(images.flatten(0, 1)).view(batch, 3, FEATURE_SIZE)
+        features = self.encoder(images.flatten(0, 1)).view(batch, 3, self.encoder.features)
         motion, _ = self.lstm(zones)
         joint = torch.cat([features, motion], dim=-1)
         poses = [head(joint[:, index]) for index, head in enumerate(self.heads)]
@@ -48,6 +49,6 @@ class EndToEndPoseNet(nn.Module):
         for head, apr_head in zip(self.heads, apr_network.heads):
             first, apr_first = head.layers[0], apr_head.layers[0]
             first.weight.zero_()
-            first.weight[:, :FEATURE_SIZE].copy_(apr_first.weight)
+            first.weight[:, :self.encoder.features].copy_(apr_first.weight)
             first.bias.copy_(apr_first.bias)
             head.layers[-1].load_state_dict(apr_head.layers[-1].state_dict())

@@ -3,6 +3,13 @@
 Thin on purpose: it wires the network, the pose loss (α₁, β₁), the median metrics and the
 optimizer. The same module is the PoseNet baseline (``frames: 1``) and the APR+LSTM baseline
 (``temporal: lstm``) of the paper's Table 1.
+
+The time-distributed APR's three heads are independent (``temporal: none``): head k learns the
+pose of frame t-1+k from that frame's features alone. So a window's three frames need not be
+encoded together: the stage trains on single frames, each encoded once per step, with all three
+heads regressing its pose (the gradient a window batch gives, at a third of the encoder passes).
+It reports the middle head's pose of frame t; the PE and streaming inference run it on frames
+t-1, t, t+1 (``forward``). The APR+LSTM mixes its frames and trains on windows.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ from vipr.core.errors import ConfigError
 from vipr.core.geometry import pose_loss
 from vipr.data.settings import StageInputs
 from vipr.data.statistics import TrainingStatistics
-from vipr.nets.apr import AbsolutePoseNet
+from vipr.nets.apr import AbsolutePoseNet, Backbone
 from vipr.stages.base import NOT_HYPERPARAMETERS, AbsolutePoseStage, encoder_and_rest
 from vipr.stages.metrics import PoseEvaluation
 
@@ -35,8 +42,13 @@ class APRModule(AbsolutePoseStage):
         dropout: dropout in the heads.
         temporal: ``none`` (the paper's APR) or ``lstm`` (the APR+LSTM baseline).
         lstm_hidden: hidden units of that LSTM.
-        pretrained_backbone: local path to ImageNet GoogLeNet weights (torchvision's
-            ``googlenet-*.pth``); never downloaded. None trains from scratch.
+        backbone: the image encoder, ``googlenet`` (the paper's) or a lighter torchvision network
+            for a CPU (``resnet18``, ``resnet34``, ``mobilenet_v3_small``).
+        pretrained_backbone: local path to torchvision's ImageNet weights of the backbone
+            (``googlenet-*.pth``); None trains from scratch.
+        normalization: ``dataset`` subtracts the training images' per-channel mean and divides by
+            their deviation (paper §3); ``image`` standardises each image by its own, which
+            cancels a global change of gain or colour temperature between recordings.
         alpha, beta: loss weights α₁, β₁ of ``α‖p̂−p‖₂ + β‖q̂−q/‖q‖‖₂`` (paper: 1 and 30).
         learning_rate: of the heads (and the LSTM).
         backbone_learning_rate: of the GoogLeNet encoder; None for ``learning_rate`` (a smaller
@@ -56,7 +68,9 @@ class APRModule(AbsolutePoseStage):
         dropout: float = 0.5,
         temporal: Literal["none", "lstm"] = "none",
         lstm_hidden: int = 256,
+        backbone: Backbone = "googlenet",
         pretrained_backbone: str | None = None,
+        normalization: Literal["dataset", "image"] = "dataset",
         alpha: float = 1.0,
         beta: float = 30.0,
         learning_rate: float = 1e-4,
@@ -70,7 +84,8 @@ class APRModule(AbsolutePoseStage):
             raise ConfigError(f"model.frames must be 1 (PoseNet) or 3 (APR), got {frames}")
         self.save_hyperparameters(ignore=NOT_HYPERPARAMETERS)
         self.network = AbsolutePoseNet(frames=frames, head_width=head_width, dropout=dropout, temporal=temporal,
-                                       lstm_hidden=lstm_hidden, pretrained_backbone=pretrained_backbone)
+                                       lstm_hidden=lstm_hidden, backbone=backbone,
+                                       pretrained_backbone=pretrained_backbone)
         # Normalisation travels in the checkpoint, so later stages and test runs use exactly
         # what training used (see vipr.data.statistics).
         self.register_buffer("image_mean", torch.full((3,), 0.5))
@@ -86,8 +101,13 @@ class APRModule(AbsolutePoseStage):
         return [CENTRE] if self.hparams.frames == 1 else [CENTRE - 1, CENTRE, CENTRE + 1]
 
     @property
+    def per_frame(self) -> bool:
+        """Whether the stage trains and evaluates on single frames (independent heads, see the module docstring)."""
+        return self.hparams.temporal == "none"
+
+    @property
     def inputs(self) -> StageInputs:
-        return StageInputs(image_frames=tuple(self.window_frames))
+        return StageInputs(image_frames=(CENTRE,) if self.per_frame else tuple(self.window_frames))
 
     def set_statistics(self, statistics: TrainingStatistics) -> None:
         self.image_mean.copy_(torch.tensor(statistics.image_mean))
@@ -107,17 +127,39 @@ class APRModule(AbsolutePoseStage):
     def on_test_start(self) -> None:
         self._take_statistics()
 
+    def normalise(self, images: torch.Tensor) -> torch.Tensor:
+        """Images ``(..., 3, H, W)`` in [0, 1] as the encoder takes them (``normalization``)."""
+        if self.hparams.normalization == "image":
+            return standardise_each(images)
+        return (images - self.image_mean.view(3, 1, 1)) / self.image_std.view(3, 1, 1)
+
+    def positions(self, p: torch.Tensor) -> torch.Tensor:
+        """Regressed positions (relative to the training trajectory) in metres, world frame."""
+        return self.position_mean + self.position_scale * p
+
     def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(B, F, 3, H, W)`` images in [0, 1] → p ``(B, F, 3)`` metres, q ``(B, F, 4)`` (unnormalised)."""
-        normalised = (images - self.image_mean.view(1, 1, 3, 1, 1)) / self.image_std.view(1, 1, 3, 1, 1)
-        p, q = self.network(normalised)
-        return self.position_mean + self.position_scale * p, q
+        """``(B, F, 3, H, W)`` images in [0, 1] of the network's F frames → p ``(B, F, 3)`` metres, q ``(B, F, 4)``."""
+        p, q = self.network(self.normalise(images))
+        return self.positions(p), q
+
+    def every_head(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each head's pose of each single frame ``(B, 3, H, W)``: p ``(B, heads, 3)`` metres, q ``(B, heads, 4)``."""
+        features = self.network.encoder(self.normalise(images))
+        poses = [head(features) for head in self.network.heads]
+        p = torch.stack([p for p, _ in poses], dim=1)
+        return self.positions(p), torch.stack([q for _, q in poses], dim=1)
 
     def _step(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        p_hat, q_hat = self(batch["images"])
-        p = batch["positions"][:, self.window_frames]
-        q = batch["quaternions"][:, self.window_frames]
-        loss = pose_loss(p_hat, q_hat, p, q, alpha=self.hparams.alpha, beta=self.hparams.beta) * len(self.window_frames)
+        """The loss, and the predicted and true poses of the frames each head answers for."""
+        if self.per_frame:
+            p_hat, q_hat = self.every_head(batch["images"][:, 0])
+            heads = len(self.network.heads)
+            p = batch["positions"][:, CENTRE].unsqueeze(1).expand(-1, heads, -1)
+            q = batch["quaternions"][:, CENTRE].unsqueeze(1).expand(-1, heads, -1)
+        else:
+            p_hat, q_hat = self(batch["images"])
+            p, q = batch["positions"][:, self.window_frames], batch["quaternions"][:, self.window_frames]
+        loss = pose_loss(p_hat, q_hat, p, q, alpha=self.hparams.alpha, beta=self.hparams.beta) * p.shape[1]
         return loss, p_hat, q_hat, p, q
 
     def recalibrate_batchnorm(self) -> None:
@@ -146,7 +188,7 @@ class APRModule(AbsolutePoseStage):
                 if index == self.hparams.batchnorm_batches:
                     break
                 images = datamodule.augmentation(batch["images"].to(self.device), train=datamodule.augment)
-                self(images)
+                self.network.encoder(self.normalise(images.flatten(0, 1)))
         for norm, momentum in zip(norms, momenta):
             norm.momentum = momentum
         self.train(was_training)
@@ -159,7 +201,8 @@ class APRModule(AbsolutePoseStage):
     def _evaluate(self, batch: dict, prefix: str) -> None:
         loss, p_hat, q_hat, p, q = self._step(batch)
         self.log(f"{prefix}/loss", loss, batch_size=len(batch["sequence"]))
-        t = self.window_frames.index(CENTRE)
+        # The pose of frame t: the middle head's (the only one of PoseNet).
+        t = len(self.network.heads) // 2
         self.evaluation.update(batch["sequence"], batch["start"] + CENTRE, p_hat[:, t], q_hat[:, t], p[:, t], q[:, t])
 
     @property
@@ -173,3 +216,9 @@ class APRModule(AbsolutePoseStage):
         """The encoder at ``backbone_learning_rate``, the heads (and LSTM) at ``learning_rate``."""
         return encoder_and_rest(self, self.network.encoder, self.hparams.backbone_learning_rate or self.hparams.learning_rate,
                                 self.hparams.learning_rate)
+
+
+def standardise_each(images: torch.Tensor) -> torch.Tensor:
+    """Each image ``(..., 3, H, W)`` less its own per-channel mean, over its own per-channel deviation."""
+    mean = images.mean(dim=(-2, -1), keepdim=True)
+    return (images - mean) / images.std(dim=(-2, -1), keepdim=True).clamp_min(1e-3)

@@ -14,6 +14,7 @@ learn slower than its heads).
 
 from __future__ import annotations
 
+import inspect
 import random
 
 import numpy as np
@@ -57,7 +58,13 @@ class StageModule(LightningModule):
         optimizer = self.optimizer_factory(self.parameter_groups())
         if self.scheduler_factory is None:
             return optimizer
-        scheduler = self.scheduler_factory(optimizer)
+        # A schedule over the whole run takes its length (vipr.stages.schedules).
+        # LightningCLI hands a functools.partial whose keywords hold the class's arguments, so the
+        # signature alone (``*args, **kwargs``) does not tell.
+        wants_length = ("total_steps" in getattr(self.scheduler_factory, "keywords", {})
+                        or "total_steps" in inspect.signature(self.scheduler_factory).parameters)
+        scheduler = (self.scheduler_factory(optimizer, total_steps=int(self.trainer.estimated_stepping_batches))
+                     if wants_length else self.scheduler_factory(optimizer))
         # A scheduler that steps per batch says so with an `interval` attribute.
         return {"optimizer": optimizer,
                 "lr_scheduler": {"scheduler": scheduler, "interval": getattr(scheduler, "interval", "epoch")}}

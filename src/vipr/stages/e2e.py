@@ -13,6 +13,7 @@ RPR's); a mismatch is refused, naming the key.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import torch
 from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
@@ -22,7 +23,8 @@ from vipr.core.geometry import pose_loss
 from vipr.data.settings import StageInputs
 from vipr.nets.e2e import EndToEndPoseNet
 from vipr.stages import checkpoints
-from vipr.stages.apr import APRModule
+from vipr.nets.apr import Backbone
+from vipr.stages.apr import APRModule, standardise_each
 from vipr.stages.base import NOT_HYPERPARAMETERS, AbsolutePoseStage, encoder_and_rest
 from vipr.stages.metrics import PoseEvaluation
 from vipr.stages.rpr import RPRModule
@@ -37,12 +39,15 @@ class E2EModule(AbsolutePoseStage):
 
     Args:
         apr_checkpoint, rpr_checkpoint: the stage checkpoints it starts from.
-        head_width, dropout, rpr_hidden, rpr_layers: widths; must match the stage checkpoints.
+        head_width, dropout, rpr_hidden, rpr_layers: widths; None (the default): the stage
+            checkpoints' (given ones must match them).
         alpha, beta: loss weights on the poses of t-1, t, t+1 (as the APR's α₁, β₁).
         learning_rate: of the heads and the RPR LSTM.
         backbone_learning_rate: of the GoogLeNet encoder (smaller: it is already trained).
         imagenet_input: the encoder applies torchvision's ImageNet input transform (set from
             the APR checkpoint on initialisation).
+        backbone: the APR's encoder network; None: the APR checkpoint's.
+        normalization: the APR's image normalisation (set from the APR checkpoint on initialisation).
         optimizer, lr_scheduler: the optimiser class and its other arguments (Adam by default),
             and an optional learning-rate scheduler.
     """
@@ -55,23 +60,32 @@ class E2EModule(AbsolutePoseStage):
         self,
         apr_checkpoint: str,
         rpr_checkpoint: str,
-        head_width: int = 2048,
-        dropout: float = 0.5,
-        rpr_hidden: int = 64,
-        rpr_layers: int = 3,
+        head_width: int | None = None,
+        dropout: float | None = None,
+        rpr_hidden: int | None = None,
+        rpr_layers: int | None = None,
         alpha: float = 1.0,
         beta: float = 30.0,
         learning_rate: float = 1e-4,
         backbone_learning_rate: float = 1e-5,
         imagenet_input: bool = False,
+        backbone: Backbone | None = None,
+        normalization: Literal["dataset", "image"] = "dataset",
         optimizer: OptimizerCallable = torch.optim.Adam,
         lr_scheduler: LRSchedulerCallable | None = None,
     ):
         super().__init__(optimizer, lr_scheduler)
         self.save_hyperparameters(ignore=NOT_HYPERPARAMETERS)
-        self.network = EndToEndPoseNet(head_width=head_width, dropout=dropout, rpr_hidden=rpr_hidden,
-                                       rpr_layers=rpr_layers)
-        self.network.encoder.network.transform_input = imagenet_input
+        given = {"head_width": head_width, "dropout": dropout, "rpr_hidden": rpr_hidden, "rpr_layers": rpr_layers,
+                 "backbone": backbone}
+        checkpoint_widths = stage_widths(apr_checkpoint, rpr_checkpoint) if None in given.values() else {}
+        # Stored resolved, so that a checkpoint of this stage rebuilds without the stage checkpoints.
+        self.hparams.update({name: checkpoint_widths[name] if value is None else value for name, value in given.items()})
+        self.network = EndToEndPoseNet(head_width=self.hparams.head_width, dropout=self.hparams.dropout,
+                                       rpr_hidden=self.hparams.rpr_hidden, rpr_layers=self.hparams.rpr_layers,
+                                       backbone=self.hparams.backbone)
+        if self.hparams.backbone == "googlenet":
+            self.network.encoder.network.transform_input = imagenet_input
         for name, value in (("image_mean", torch.full((3,), 0.5)), ("image_std", torch.full((3,), 0.25)),
                             ("position_mean", torch.zeros(3)), ("position_scale", torch.ones(())),
                             ("input_scale", torch.ones(())), ("initialised", torch.zeros((), dtype=torch.bool))):
@@ -83,7 +97,7 @@ class E2EModule(AbsolutePoseStage):
 
     def _check_data(self, datamodule) -> None:
         ours = datamodule.settings()
-        for stage, keys in (("apr", ("image_frames", "short_side", "crop")), ("rpr", ("flow",))):
+        for stage, keys in (("apr", ("short_side", "crop")), ("rpr", ("flow",))):
             key, path = f"model.{stage}_checkpoint", self._checkpoint(stage)
             theirs = checkpoints.data_settings(checkpoints.read_stage_checkpoint(path, stage, key=key), key=key, path=path)
             for name in keys:
@@ -104,14 +118,17 @@ class E2EModule(AbsolutePoseStage):
         if apr.hparams.frames != 3 or apr.hparams.temporal != "none":
             raise ConfigError(f"model.apr_checkpoint {self.hparams.apr_checkpoint}: the E2E variant starts from "
                               "the 3-frame APR without LSTM")
-        if (apr.hparams.head_width, rpr.hparams.hidden, rpr.hparams.layers) != (
-                self.hparams.head_width, self.hparams.rpr_hidden, self.hparams.rpr_layers):
-            raise ConfigError("model.head_width, rpr_hidden and rpr_layers must match the stage checkpoints "
-                              f"({apr.hparams.head_width}, {rpr.hparams.hidden}, {rpr.hparams.layers})")
+        theirs = widths_of(apr.hparams, rpr.hparams)
+        ours = {name: self.hparams[name] for name in theirs if name != "dropout"}
+        if ours != {name: theirs[name] for name in ours}:
+            raise ConfigError(f"model.{', '.join(ours)} must match the stage checkpoints: "
+                              f"{ours} here, {theirs} there")
         self.network.initialise_from(apr.network, rpr.network)
-        imagenet = bool(apr.network.encoder.network.transform_input)
-        self.network.encoder.network.transform_input = imagenet
-        self.hparams.imagenet_input = imagenet
+        if self.hparams.backbone == "googlenet":
+            imagenet = bool(apr.network.encoder.network.transform_input)
+            self.network.encoder.network.transform_input = imagenet
+            self.hparams.imagenet_input = imagenet
+        self.hparams.normalization = apr.hparams.get("normalization", "dataset")
         for name in ("image_mean", "image_std", "position_mean", "position_scale"):
             getattr(self, name).copy_(getattr(apr, name))
         self.input_scale.fill_(rpr.hparams.input_scale)
@@ -119,7 +136,10 @@ class E2EModule(AbsolutePoseStage):
 
     def forward(self, images: torch.Tensor, zones: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(B, 3, 3, H, W)`` images in [0, 1], ``(B, 3, 512)`` zones → p ``(B, 3, 3)`` metres, q ``(B, 3, 4)``."""
-        normalised = (images - self.image_mean.view(1, 1, 3, 1, 1)) / self.image_std.view(1, 1, 3, 1, 1)
+        if self.hparams.normalization == "image":
+            normalised = standardise_each(images)
+        else:
+            normalised = (images - self.image_mean.view(1, 1, 3, 1, 1)) / self.image_std.view(1, 1, 3, 1, 1)
         p, q = self.network(normalised, zones * self.input_scale)
         return self.position_mean + self.position_scale * p, q
 
@@ -139,3 +159,20 @@ class E2EModule(AbsolutePoseStage):
         """The encoder at ``backbone_learning_rate``, the rest at ``learning_rate``."""
         return encoder_and_rest(self, self.network.encoder, self.hparams.backbone_learning_rate,
                                 self.hparams.learning_rate)
+
+
+def widths_of(apr: dict, rpr: dict) -> dict:
+    """The E2E network's widths from the APR's and RPR's hyperparameters (older checkpoints: the defaults)."""
+    return {"head_width": apr.get("head_width", 2048), "dropout": apr.get("dropout", 0.5),
+            "rpr_hidden": rpr.get("hidden", 64), "rpr_layers": rpr.get("layers", 3),
+            "backbone": apr.get("backbone", "googlenet")}
+
+
+def stage_widths(apr_checkpoint: str, rpr_checkpoint: str) -> dict:
+    """:func:`widths_of` the stage checkpoints; a checkpoint not there yet counts as the defaults
+    (``setup`` then refuses it with the missing file's name)."""
+    found = []
+    for stage, path in (("apr", Path(apr_checkpoint).expanduser()), ("rpr", Path(rpr_checkpoint).expanduser())):
+        found.append(checkpoints.read_checkpoint(path, key=f"model.{stage}_checkpoint").get("hyper_parameters", {})
+                     if path.is_file() else {})
+    return widths_of(*found)

@@ -1,9 +1,10 @@
 """Named dataset presets: a scene, a camera rig, image size and the runs (sequences) to record.
 
 ========== ==================================================================================
-quickstart one warehouse hall 20 × 14 m, one 60° camera at 1.7 m, 160 × 120; horizontal zig-zag
-           and orthogonal-grid training runs, a diagonal test run (paper §4.1 Scenario #1/#2
-           patterns); small enough that APR, RPR and PE train on a laptop CPU in minutes.
+quickstart one warehouse hall 20 × 14 m, one 90° camera at 1.7 m, 160 × 120, 3.5 Hz; horizontal
+           zig-zag and orthogonal-grid training runs with the camera scanning ±90°, a diagonal
+           test run looking ahead under other light (paper §4.1 Scenario #1/#2 patterns); small
+           enough that APR, RPR and PE train on a laptop CPU in minutes.
 industry2  paper §4.1 Scenario #2: three wide (110°) cameras at 1.7 m on an apparatus,
            horizontal zig-zag training, diagonal test, 0-0.3 m/s (SD 0.05) with stops.
 industry3  paper §4.1 Scenario #3: a forklift at 2.26 m with four wide cameras covering 360°,
@@ -106,9 +107,8 @@ class Preset:
         return found
 
 
-# Paper §4.1, Scenario #1/#2: an apparatus moved at about 0.3 m/s, turning at most 10°/s. Yaw
-# wobbles of ±30° (one camera) make the single-camera quickstart see every direction in training,
-# which the diagonal test needs.
+# Paper §4.1, Scenario #1/#2: an apparatus moved at about 0.3 m/s, turning at most 10°/s, its
+# orientation wobbling slowly.
 _APPARATUS = Motion(
     frame_rate_hz=1.75,
     speed_m_s=0.3,
@@ -123,6 +123,13 @@ _APPARATUS = Motion(
     height_wobble_m=0.02,
     wobble_period_s=60.0,
 )
+
+# The quickstart's mapping runs: one camera has to see every place from many directions, since a
+# pose regressor interpolates between the views it was trained on and the diagonal test run looks
+# along headings the lanes never face. So the camera scans (±90° of yaw, 20 s period) as the
+# apparatus drives the lanes, at 3.5 Hz so that a scan turns it a few degrees per frame.
+_MAPPING = dataclasses.replace(_APPARATUS, frame_rate_hz=3.5, yaw_wobble_deg=90.0, wobble_period_s=20.0)
+_QUICKSTART_TEST = dataclasses.replace(_APPARATUS, frame_rate_hz=3.5)
 
 # Scenario #2: 0-0.3 m/s, SD 0.05, stops at some lane ends; three cameras cover 360°, so the
 # body turns only a little about its heading.
@@ -187,12 +194,12 @@ PRESETS: dict[str, Preset] = {
         name="quickstart",
         scene=SceneSpec(layout="warehouse", name="warehouse", width_m=20.0, depth_m=14.0, height_m=8.0,
                         volatile_objects=4),
-        rig=Rig(height_m=1.7, yaw_offsets_deg=(0.0,), horizontal_fov_deg=60.0, mount_radius_m=0.0),
+        rig=Rig(height_m=1.7, yaw_offsets_deg=(0.0,), horizontal_fov_deg=90.0, mount_radius_m=0.0),
         runs=(
-            Run("train-zigzag", "train", "zigzag-horizontal", _APPARATUS, effects=_SENSOR),
+            Run("train-zigzag", "train", "zigzag-horizontal", _MAPPING, effects=_SENSOR),
             # Grid lines between the zig-zag's lanes, 1.5 lane spacings apart.
-            Run("train-grid", "train", "grid", dataclasses.replace(_APPARATUS, lane_spacing_m=3.9), effects=_SENSOR),
-            Run("test-diagonal", "test", "diagonal", _APPARATUS, frames=200, effects=_TEST_LIGHT),
+            Run("train-grid", "train", "grid", dataclasses.replace(_MAPPING, lane_spacing_m=3.9), effects=_SENSOR),
+            Run("test-diagonal", "test", "diagonal", _QUICKSTART_TEST, frames=400, effects=_TEST_LIGHT),
         ),
         width=160,
         height=120,

@@ -1,0 +1,35 @@
+"""Learning-rate schedules that need the length of the run, for ``model.lr_scheduler``.
+
+LightningCLI builds a stage's scheduler from a class path and its arguments (``model.lr_scheduler``)
+and calls it with the optimiser. A schedule over the whole run also needs its number of steps,
+which only the trainer knows; :meth:`vipr.stages.base.StageModule.configure_optimizers` passes
+``total_steps`` (Lightning's ``estimated_stepping_batches``) to a scheduler that takes it.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+class OneCycle(torch.optim.lr_scheduler.OneCycleLR):
+    """Warm-up to each parameter group's learning rate, then a cosine decay to nearly zero, per step.
+
+    Each group peaks at the learning rate the stage gives it (``learning_rate``,
+    ``backbone_learning_rate``), so the encoder keeps its slower rate. A short warm-up lets a
+    network trained from scratch take large steps without its batch-norm statistics running away.
+
+    Args:
+        optimizer: the stage's optimiser.
+        total_steps: optimiser steps of the whole run (passed by the stage).
+        warmup_fraction: share of the steps spent warming up.
+        start_divisor: the warm-up starts at the peak learning rate divided by this.
+        final_divisor: the run ends at the starting learning rate divided by this.
+    """
+
+    interval = "step"
+
+    def __init__(self, optimizer: torch.optim.Optimizer, total_steps: int = 1000, warmup_fraction: float = 0.2,
+                 start_divisor: float = 25.0, final_divisor: float = 1e3):
+        super().__init__(optimizer, max_lr=[group["lr"] for group in optimizer.param_groups], total_steps=total_steps,
+                         pct_start=warmup_fraction, div_factor=start_divisor, final_div_factor=final_divisor,
+                         cycle_momentum=False)
