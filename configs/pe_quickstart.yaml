@@ -2,7 +2,7 @@
 dataset: datasets/quickstart.yaml
 trainer:
   default_root_dir: runs/quickstart/pe
-  max_epochs: 60
+  max_epochs: 30
   log_every_n_steps: 5
 model:
   class_path: vipr.stages.pe.PEModule
@@ -10,6 +10,12 @@ model:
     # α₃ = 0.1, chosen on the validation split among 1, 0.3 and 0.1 (README, PE section).
     alpha: 0.1
     beta: 1.0
+    # Votes relative to the APR over 31 frames (about 9 s at 3.5 Hz), not the paper's absolute
+    # poses of t-1, t, t+1: the APR's error changes slowly along a path, so three frames cannot
+    # average it out, and absolute inputs let the PE learn corrections tied to places of the
+    # training map (README, "The PE").
+    inputs: relative
+    context: 31
 data:
   class_path: vipr.data.stage_inputs.StageInputsDataModule
   init_args:

@@ -118,6 +118,43 @@ def test_streaming_equals_the_window_computation(datamodule, stages, overlap):
     assert vipr.frames_seen == len(sequence)
 
 
+@torch.inference_mode()
+def test_streaming_with_a_longer_pe_context_equals_the_offline_context(datamodule, stages):
+    """A PE over 5 frames: each streamed pose is the PE on the centre predictions of the 5 windows
+    around it, gathered as the PE's DataModule gathers them for training and testing."""
+    from vipr.data.stage_inputs import WindowPredictions, context_rows, gather_context
+    from vipr.stages.pe import PEModule
+
+    apr, rpr, _ = stages
+    torch.manual_seed(1)
+    pe = PEModule(inputs="relative", context=5).eval()
+    for parameter in pe.network.head[-1].parameters():
+        nn.init.normal_(parameter, std=0.1)  # not the zero correction it starts from
+    sequence = datamodule.sequences["test"][0]
+    parts = {"sequences": [], "starts": [], "p": [], "q": [], "dp": [], "dq": []}
+    for batch in datamodule.test_dataloader():
+        p, q = apr(datamodule.augmentation(batch["images"], train=False))
+        dp, dq = rpr(batch["zones"])
+        keep = [row for row, name in enumerate(batch["sequence"]) if name == sequence.name]
+        parts["sequences"] += [sequence.name] * len(keep)
+        for name, value in (("starts", batch["start"]), ("p", p), ("q", q), ("dp", dp), ("dq", dq)):
+            parts[name].append(value[keep])
+    predictions = WindowPredictions(sequences=parts["sequences"],
+                                    **{name: torch.cat(parts[name]) for name in list(parts)[1:]})
+    inputs = gather_context(predictions, context_rows(predictions, 5))
+    p_t, q_t = pe.estimate(inputs["p"], inputs["q"], inputs["dp"], inputs["dq"], inputs["valid"])
+    expected = {int(start) + 1: (p_t[row], q_t[row]) for row, start in enumerate(predictions.starts)
+                if bool(inputs["valid"][row].all())}
+
+    vipr = StreamingViPR(apr, rpr, pe, InputSettings(SHORT_SIDE, CROP, FLOW), overlap=False)
+    assert vipr.latency == LATENCY_FRAMES + 2
+    results = stream_poses(vipr, folder_frames(sequence.images[0].parent, fps=10.0))
+    assert [frame.index for frame, _ in results] == sorted(expected) == list(range(3, len(sequence) - 4))
+    for frame, pose in results:
+        torch.testing.assert_close(pose.position, expected[frame.index][0], rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(pose.quaternion, expected[frame.index][1], rtol=1e-4, atol=1e-4)
+
+
 def test_first_pose_comes_with_the_fourth_frame(vipr, synthetic_root):
     frames = [decode_bgr(path) for path in sorted(synthetic_root.glob("*/seq-01/*.color.png"))[:5]]
     vipr.reset()

@@ -105,7 +105,7 @@ def estimate_noise(apr_run: str | Path, rpr_run: str | Path, device: str = "cpu"
         raise ConfigError(f"--apr {apr_run}: trained with dataset.validation {trained['validation']!r}; the noise is "
                           "estimated on held-out training frames (validation: holdout), never on the test split")
     dataset = DatasetSettings(**trained["dataset"], validation="holdout", holdout_fraction=trained["holdout_fraction"],
-                              cache_dir=trained.get("cache_dir"), num_workers=0)
+                              holdout_segments=trained.get("holdout_segments", 1), cache_dir=trained.get("cache_dir"), num_workers=0)
     inputs = StageInputsDataModule(dataset, str(apr_checkpoint), str(rpr_checkpoint), remedy="none")
     inputs.device = torch.device(device)
     inputs.setup("validate")

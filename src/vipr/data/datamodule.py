@@ -83,20 +83,39 @@ def window_pairs(window: Window) -> list[tuple[Path, Path]]:
     return list(zip(window.images[:-1], window.images[1:]))
 
 
-def split_holdout(sequences: list[Sequence], fraction: float) -> tuple[list[Sequence], list[Sequence]]:
-    """Hold out the last ``fraction`` of each training sequence for validation.
+def split_holdout(sequences: list[Sequence], fraction: float, segments: int = 1
+                  ) -> tuple[list[Sequence], list[Sequence]]:
+    """Hold out ``fraction`` of each training sequence for validation, as ``segments`` spread pieces.
 
-    A contiguous tail rather than random frames: neighbouring frames are nearly identical, so
-    randomly held-out frames would measure memorisation, not generalisation.
+    Contiguous pieces rather than random frames: neighbouring frames are nearly identical, so
+    randomly held-out frames would measure memorisation, not generalisation. Piece i of k ends
+    at frame ``(i+1)·n/k``, so the held-out frames sample the whole recording (its start, middle
+    and end, every lighting and place along it) instead of only its tail; k drops until each
+    piece holds at least one window. One segment is the tail. With several, each piece is a
+    sequence of its own, named ``<sequence>[start:stop]``.
     """
     train, validation = [], []
     for sequence in sequences:
-        held = int(round(len(sequence) * fraction))
-        if held >= WINDOW_SIZE and len(sequence) - held >= WINDOW_SIZE:
-            train.append(sequence.slice(0, len(sequence) - held))
-            validation.append(sequence.slice(len(sequence) - held, len(sequence)))
-        else:
+        n = len(sequence)
+        held = int(round(n * fraction))
+        pieces = max(1, min(segments, held // WINDOW_SIZE))
+        length = held // pieces
+        ends = [(i + 1) * n // pieces for i in range(pieces)]
+        held_out = [(end - length, end) for end in ends]
+        kept, previous = [], 0
+        for start, stop in held_out:
+            kept.append((previous, start))
+            previous = stop
+        kept = [(start, stop) for start, stop in kept if stop - start >= WINDOW_SIZE]
+        if length < WINDOW_SIZE or not kept:
             train.append(sequence)
+            continue
+
+        def piece(start: int, stop: int, count: int) -> Sequence:
+            return sequence.slice(start, stop, None if count == 1 else f"{sequence.name}[{start}:{stop}]")
+
+        train.extend(piece(start, stop, len(kept)) for start, stop in kept)
+        validation.extend(piece(start, stop, len(held_out)) for start, stop in held_out)
     return train, validation
 
 
@@ -151,6 +170,7 @@ class PoseDataModule(LightningDataModule):
         self.flow = dataset.flow
         self.validation = dataset.validation
         self.holdout_fraction = dataset.holdout_fraction
+        self.holdout_segments = dataset.holdout_segments
         self.num_workers = dataset.num_workers
         self.validate = dataset.validate
         self.cache_dir = Path(dataset.cache_dir).expanduser() if dataset.cache_dir else self.root / ".vipr-cache"
@@ -200,7 +220,7 @@ class PoseDataModule(LightningDataModule):
         if stage in ("fit", "validate") and "train" not in self.sequences:
             train = self._read("train")
             if self.validation == "holdout":
-                train, validation = split_holdout(train, self.holdout_fraction)
+                train, validation = split_holdout(train, self.holdout_fraction, self.holdout_segments)
             elif self.validation == "test":
                 validation = self._read("test")
             else:
@@ -372,6 +392,7 @@ class PoseDataModule(LightningDataModule):
             "lighting": self.lighting,
             "validation": self.validation,
             "holdout_fraction": self.holdout_fraction,
+            "holdout_segments": self.holdout_segments,
             "flow": dataclasses.asdict(self.flow) if self.zones else None,
         }
 

@@ -39,9 +39,11 @@ class DatasetSettings:
             resized frame.
         flow: the RPR's optical flow (backend, weights, preprocessing); None: the default
             backend (DIS) on whole frames.
-        validation: ``holdout`` (the tail of each training sequence), ``test`` (the test split,
+        validation: ``holdout`` (pieces of each training sequence), ``test`` (the test split,
             as much of the PoseNet literature does) or ``none``.
         holdout_fraction: fraction of each training sequence held out with ``validation=holdout``.
+        holdout_segments: the held-out frames are this many contiguous pieces spread along each
+            sequence (1: its tail); see :func:`vipr.data.datamodule.split_holdout`.
         num_workers: DataLoader worker processes that decode images and compute flow.
         cache_dir: where statistics, flow and stage predictions are cached; default
             ``<root>/.vipr-cache``.
@@ -58,6 +60,7 @@ class DatasetSettings:
     flow: FlowSettings = field(default_factory=FlowSettings)
     validation: Validation = "holdout"
     holdout_fraction: float = 0.1
+    holdout_segments: int = 3
     num_workers: int = 2
     cache_dir: str | None = None
     validate: Literal["quick", "decode", "off"] = "quick"

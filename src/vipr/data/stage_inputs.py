@@ -23,9 +23,13 @@ predicts better than unseen ones):
   poses (:mod:`vipr.data.input_noise`);
 * ``both``; ``none`` reproduces the trap.
 
-A batch: ``p (B, 3, 3)``, ``q (B, 3, 4)`` (the APR's poses of t-1, t, t+1), ``dp (B, 3, 3)``,
-``dq (B, 3, 4)`` (the RPR's of the pairs (t-1,t), (t,t+1), (t+1,t+2)), the window's true
-``positions (B, 4, 3)`` and ``quaternions (B, 4, 4)``, ``sequence`` and ``start``.
+A batch holds the PE's context of K frames centred on each window's frame t (``context``, set by
+the PE; the paper's K = 3 is the window itself): ``p (B, K, 3)``, ``q (B, K, 4)`` (the APR's poses
+of frames t-K//2 … t+K//2), ``dp (B, K, 3)``, ``dq (B, K, 4)`` (the RPR's of the pairs (j, j+1)),
+``valid (B, K)`` (whether each context frame exists), the window's true ``positions (B, 4, 3)``
+and ``quaternions (B, 4, 4)``, ``sequence`` and ``start``. A context beyond the window is read
+from the neighbouring windows' centre predictions; frames past a sequence's ends, or past a
+missing window, are marked invalid.
 """
 
 from __future__ import annotations
@@ -79,14 +83,18 @@ class WindowPredictions:
     def __len__(self) -> int:
         return len(self.sequences)
 
-    def row(self, sequence: str, start: int) -> int:
-        """The row of window ``(sequence, start)``; an unknown window is a ConfigError."""
+    def find(self, sequence: str, start: int) -> int | None:
+        """The row of window ``(sequence, start)``, None if there is none."""
         if not hasattr(self, "_rows"):
             self._rows = {(name, int(first)): row for row, (name, first) in enumerate(zip(self.sequences, self.starts))}
-        try:
-            return self._rows[(sequence, int(start))]
-        except KeyError:
-            raise ConfigError(f"no cached APR/RPR prediction for window {(sequence, int(start))}") from None
+        return self._rows.get((sequence, int(start)))
+
+    def row(self, sequence: str, start: int) -> int:
+        """The row of window ``(sequence, start)``; an unknown window is a ConfigError."""
+        row = self.find(sequence, start)
+        if row is None:
+            raise ConfigError(f"no cached APR/RPR prediction for window {(sequence, int(start))}")
+        return row
 
     def to_bytes(self) -> bytes:
         buffer = io.BytesIO()
@@ -159,21 +167,59 @@ def load_or_compute(path: Path, compute: Callable[[], WindowPredictions]) -> Win
     return predictions
 
 
-class WindowPredictionsDataset(Dataset):
-    """The windows of a split with their predictions: the clean view, or the training epoch's view."""
+def context_rows(predictions: WindowPredictions, frames: int) -> torch.Tensor:
+    """For each row, the rows of the windows centred on the K = ``frames`` context frames.
 
-    def __init__(self, windows: list[Window], views: list[WindowPredictions], view_of: Callable[[], int]):
-        self.windows, self.views, self.view_of = windows, views, view_of
+    Returns ``(N, K)`` row indices, -1 where the context frame has no window or lies beyond a
+    missing one (the context is one unbroken run of frames around the centre).
+    """
+    half = frames // 2
+    rows = torch.full((len(predictions), frames), -1, dtype=torch.long)
+    for row, (name, start) in enumerate(zip(predictions.sequences, predictions.starts.tolist())):
+        rows[row, half] = row
+        for direction in (-1, 1):
+            for offset in range(1, half + 1):
+                neighbour = predictions.find(name, start + direction * offset)
+                if neighbour is None:
+                    break
+                rows[row, half + direction * offset] = neighbour
+    return rows
+
+
+def gather_context(predictions: WindowPredictions, rows: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The centre predictions of the windows ``rows (*, K)`` (-1: missing), with ``valid (*, K)``."""
+    valid = rows >= 0
+    index = rows.clamp_min(0)
+    return {"p": predictions.p[index, 1], "q": predictions.q[index, 1], "dp": predictions.dp[index, 1],
+            "dq": predictions.dq[index, 1], "valid": valid.float()}
+
+
+class WindowPredictionsDataset(Dataset):
+    """The windows of a split with their predictions: the clean view, or the training epoch's view.
+
+    ``context`` frames per item (odd): 3 is the window's own frames, more are gathered from the
+    neighbouring windows (:func:`context_rows`).
+    """
+
+    def __init__(self, windows: list[Window], views: list[WindowPredictions], view_of: Callable[[], int],
+                 context: int = 3):
+        self.windows, self.views, self.view_of, self.context = windows, views, view_of, context
+        self.rows = [context_rows(view, context) for view in views] if context != 3 else None
 
     def __len__(self) -> int:
         return len(self.windows)
 
     def __getitem__(self, index: int) -> dict:
         window = self.windows[index]
-        view = self.views[self.view_of()]
+        number = self.view_of()
+        view = self.views[number]
         row = view.row(window.sequence.name, window.start)
-        return {"p": view.p[row], "q": view.q[row], "dp": view.dp[row], "dq": view.dq[row],
-                "positions": window.positions.float(), "quaternions": window.quaternions.float(),
+        if self.rows is None:
+            inputs = {"p": view.p[row], "q": view.q[row], "dp": view.dp[row], "dq": view.dq[row],
+                      "valid": torch.ones(3)}
+        else:
+            inputs = gather_context(view, self.rows[number][row])
+        return {**inputs, "positions": window.positions.float(), "quaternions": window.quaternions.float(),
                 "sequence": window.sequence.name, "start": window.start}
 
 
@@ -210,6 +256,13 @@ class StageInputsDataModule(LightningDataModule):
         self.noise = InputNoise.none()
         self.noise_generator = torch.Generator().manual_seed(0)
         self._frames: PoseDataModule | None = None
+        self.context = 3  # frames per PE input, set by the PE (use_context)
+
+    def use_context(self, frames: int) -> None:
+        """Serve ``frames`` (odd, ≥ 3) context frames per window (the PE's ``context``)."""
+        if frames < 3 or frames % 2 != 1:
+            raise ConfigError(f"model.context must be an odd number of frames ≥ 3, got {frames}")
+        self.context = frames
 
     def dataset_identity(self) -> dict:
         return self.dataset.identity()
@@ -232,11 +285,13 @@ class StageInputsDataModule(LightningDataModule):
         if self._frames is not None:
             return self._frames
         apr, rpr = self.stage_settings()
-        if (self.dataset.validation, self.dataset.holdout_fraction) != (apr["validation"], apr["holdout_fraction"]):
+        split = (self.dataset.validation, self.dataset.holdout_fraction, self.dataset.holdout_segments)
+        trained = (apr["validation"], apr["holdout_fraction"], apr.get("holdout_segments", 1))
+        if split != trained:
             # The remedy and the EKF's noise need frames the APR never trained on.
-            raise ConfigError(f"dataset.validation/holdout_fraction are {self.dataset.validation}/"
-                              f"{self.dataset.holdout_fraction} but the APR at {self.apr_checkpoint} was trained with "
-                              f"{apr['validation']}/{apr['holdout_fraction']}; use the same split")
+            raise ConfigError("dataset.validation/holdout_fraction/holdout_segments are {}/{}/{} but the APR at "
+                              "{} was trained with {}/{}/{}; use the same split".format(*split, self.apr_checkpoint,
+                                                                                       *trained))
         if rpr.get("flow") is None:
             raise ConfigError(f"data.rpr_checkpoint {self.rpr_checkpoint}: a stage trained without zone features")
         if apr.get("frames", 3) != 3:
@@ -312,8 +367,16 @@ class StageInputsDataModule(LightningDataModule):
 
     # -- what the PE, the EKF and the remedy read ---------------------------------------------
     def training_predictions(self) -> WindowPredictions:
-        """The clean predictions of the training windows (the PE standardises its inputs with them)."""
+        """The clean predictions of the training windows."""
         return self.predictions["train"][0]
+
+    def training_contexts(self) -> dict[str, torch.Tensor]:
+        """The clean training windows' PE inputs, stacked as in a batch (the PE standardises with them)."""
+        predictions = self.training_predictions()
+        if self.context == 3:
+            return {"p": predictions.p, "q": predictions.q, "dp": predictions.dp, "dq": predictions.dq,
+                    "valid": torch.ones(len(predictions), 3)}
+        return gather_context(predictions, context_rows(predictions, self.context))
 
     def paired(self, split: str) -> tuple[WindowPredictions, list[Window]]:
         """The clean predictions of ``split`` and each row's window (its truth)."""
@@ -349,7 +412,7 @@ class StageInputsDataModule(LightningDataModule):
                 return 0
             return 1 + (self.trainer.current_epoch if self.trainer is not None else 0) % (len(views) - 1)
 
-        dataset = WindowPredictionsDataset(windows, views, view_of)
+        dataset = WindowPredictionsDataset(windows, views, view_of, self.context)
         sampler = None
         if shuffle and (self.trainer is None or self.trainer.world_size == 1):
             # Same order in a resumed run, also mid-epoch (vipr.data.resumable).
@@ -381,7 +444,8 @@ class StageInputsDataModule(LightningDataModule):
         """What the PE's inputs were (recorded in its checkpoint: streaming inference finds the stages here)."""
         return {"dataset": self.dataset_identity(), "apr_checkpoint": str(self.apr_checkpoint),
                 "rpr_checkpoint": str(self.rpr_checkpoint), "remedy": self.remedy,
-                "validation": self.dataset.validation, "holdout_fraction": self.dataset.holdout_fraction}
+                "validation": self.dataset.validation, "holdout_fraction": self.dataset.holdout_fraction,
+                "holdout_segments": self.dataset.holdout_segments}
 
     def state_dict(self) -> dict:
         # The noise (as calibrated at the first fit) and its generator: a resumed run adds the

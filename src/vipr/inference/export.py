@@ -34,7 +34,7 @@ from torch import nn
 from torch.export import Dim
 
 from vipr.flow.zones import ZONES, feature_size
-from vipr.inference.streaming import LATENCY_FRAMES, StreamingViPR
+from vipr.inference.streaming import StreamingViPR
 from vipr.core.files import atomic_write_bytes, atomic_write_json
 
 NAMES = ("apr_encoder", "apr_heads", "rpr", "pe")
@@ -45,12 +45,13 @@ def example_inputs(vipr: StreamingViPR, batch: int = 2) -> dict[str, tuple[torch
     """Example inputs of each exported program (random; batch 2 so that the batch stays dynamic)."""
     device, settings = vipr.device, vipr.settings
     height, width = (settings.crop, settings.crop) if settings.crop is not None else settings.image_size
-    q = torch.nn.functional.normalize(torch.randn(batch, 3, 4, device=device), dim=-1)
+    context = vipr.context
+    q = torch.nn.functional.normalize(torch.randn(batch, context, 4, device=device), dim=-1)
     return {
         "apr_encoder": (torch.rand(batch, 3, height, width, device=device),),
         "apr_heads": (torch.randn(batch, 3, vipr.encoder.encoder.features, device=device),),
         "rpr": (torch.randn(batch, 3, feature_size(ZONES), device=device),),
-        "pe": (torch.randn(batch, 3, 3, device=device), q, 0.1 * torch.randn(batch, 3, 3, device=device), q),
+        "pe": (torch.randn(batch, context, 3, device=device), q, 0.1 * torch.randn(batch, context, 3, device=device), q),
     }
 
 
@@ -91,7 +92,11 @@ def manifest(vipr: StreamingViPR, checkpoints: dict[str, str]) -> dict:
         },
         "window": "frames t-1, t, t+1, t+2; apr_heads on the encoder features of t-1, t, t+1; rpr on the pairs "
                   "(t-1,t), (t,t+1), (t+1,t+2); pe → pose of frame t",
-        "latency_frames": LATENCY_FRAMES,
+        "pe_context": vipr.context,
+        "pe_inputs": ("the window's apr_heads and rpr outputs" if vipr.context == 3 else
+                      f"the centre frame's apr_heads and rpr outputs of the last {vipr.context} windows, "
+                      "stacked in time → pose of the middle window's frame t"),
+        "latency_frames": vipr.latency,
         "conventions": "camera-to-world, metres; quaternions (w, x, y, z); Δp in each pair's first camera frame",
         "programs": {name: f"{name}.pt2" for name in NAMES},
     }

@@ -12,7 +12,8 @@ Outputs, chosen by suffix (several ``--out`` allowed):
 * ``.csv``: ``sequence,frame,x,y,z,qw,qx,qy,qz`` (docs/design.md §5's predictions format).
 
 Frame t's pose is written once frame t+2 has been read (2 frames of latency); frame 0 and the
-last two frames get none, as no full window t-1 … t+2 contains them as frame t.
+last two frames get none, as no full window t-1 … t+2 contains them as frame t. A PE with a
+context of K > 3 frames adds K // 2 frames of latency and K // 2 uncovered frames at each end.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ def stream_poses(vipr: StreamingViPR, frames: Iterable[Frame]) -> list[tuple[Fra
         pose = vipr.push(frame.bgr)
         if pose is not None:
             results.append((history.pop(pose.frame), pose))
-        history.pop(frame.index - 3, None)
+        history.pop(frame.index - vipr.latency - 1, None)
     return results
 
 
@@ -88,4 +89,5 @@ def predict(*, images: str | None, video: str | None, pe_checkpoint: str, apr_ch
     for path, kind in formats:
         atomic_write_text(path, tum_text(results) if kind == "tum" else csv_text(results, name))
     print(f"vipr predict: {vipr.frames_seen} frames of {source}, {len(results)} poses "
-          f"(frames 1 to {vipr.frames_seen - 3}; latency 2 frames) → {', '.join(outputs)}", file=sys.stderr)
+          f"(frames {results[0][0].index if results else '–'} to {results[-1][0].index if results else '–'}; "
+          f"latency {vipr.latency} frames) → {', '.join(outputs)}", file=sys.stderr)

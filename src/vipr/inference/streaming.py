@@ -11,7 +11,10 @@ instead of three encoder forwards and three flows per window (:mod:`vipr.inferen
 
 Latency: the pose of frame t is known once frame t+2 has arrived, i.e. :data:`LATENCY_FRAMES`
 = 2 frames behind the newest; the first pose (frame 1) comes with the 4th frame, and frame 0 and
-the last two frames of a stream get none.
+the last two frames of a stream get none. A PE with a context of K > 3 frames (``model.context``)
+reads the centre predictions of the last K windows, kept in a third ring buffer, and returns the
+pose of the middle one: K // 2 frames more latency, and the first and last K // 2 frames that
+the 3-frame PE covers get none (offline, ``vipr test`` fills them with a shorter context).
 
 Preprocessing is training's (:mod:`vipr.inference.settings`): APR frames resized like
 ``load_rgb(path, data.short_side)``, centre-cropped by ``WindowAugmentation(train=False)`` and
@@ -93,6 +96,9 @@ class StreamingViPR:
         self.heads = HeadsStage(apr).to(self.device).eval()
         self.rpr = RPRStage(rpr).to(self.device).eval()
         self.pe = PEStage(pe).to(self.device).eval()
+        self.context = int(getattr(getattr(pe, "hparams", None), "context", 3))
+        #: Frames between the newest frame and the frame whose pose is output.
+        self.latency = LATENCY_FRAMES + (self.context // 2 if self.context > 3 else 0)
         self.flow_backend = flow_backend if flow_backend is not None else settings.flow.build_backend()
         self.flow_device = self.device if self.flow_backend.device_policy == "input" else torch.device("cpu")
         self.flow_backend.to(self.flow_device)
@@ -128,6 +134,8 @@ class StreamingViPR:
         self.frames_seen = 0
         self.features: deque[torch.Tensor] = deque(maxlen=3)  # (1024,) of the last 3 frames
         self.zones: deque[torch.Tensor] = deque(maxlen=3)  # (512,) of the last 3 pairs
+        # With a PE context K > 3: the centre predictions (p, q, dp, dq) of the last K windows.
+        self.track: deque[tuple[torch.Tensor, ...]] = deque(maxlen=self.context)
         self.previous_flow_frame: torch.Tensor | None = None
 
     # -- the pieces of one step (also timed one by one in benchmarks/latency.py) -----------
@@ -159,10 +167,20 @@ class StreamingViPR:
         flow = self.flow_backend(first, second)
         return zone_features(flow, ZONES, self.settings.flow.units)[0].to(self.device)
 
-    def estimate(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """APR heads, RPR and PE on the buffered window: ``p_t (1, 3)``, ``q_t (1, 4)``."""
+    def estimate(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """APR heads, RPR and PE on the buffered window: ``p_t (1, 3)``, ``q_t (1, 4)``.
+
+        With a PE context K > 3 the pose is that of the middle of the last K windows, None
+        until K windows have passed.
+        """
         p, q = self.heads(torch.stack(list(self.features))[None])
         dp, dq = self.rpr(torch.stack(list(self.zones))[None])
+        if self.context == 3:
+            return self.pe(p, q, dp, dq)
+        self.track.append((p[:, CENTRE], q[:, CENTRE], dp[:, CENTRE], dq[:, CENTRE]))
+        if len(self.track) < self.context:
+            return None
+        p, q, dp, dq = (torch.stack(parts, dim=1) for parts in zip(*self.track))
         return self.pe(p, q, dp, dq)
 
     def _flow_and_estimate(self, index: int, flow_frame: torch.Tensor) -> StreamingPose | None:
@@ -174,12 +192,15 @@ class StreamingViPR:
             if len(self.features) < 3 or len(self.zones) < 3:
                 return None
             # Window index-3 … index: APR on frames index-3 … index-1 (buffered), RPR on its pairs.
-            p_t, q_t = self.estimate()
-            return StreamingPose(index - LATENCY_FRAMES, p_t[0].float().cpu(), q_t[0].float().cpu())
+            estimate = self.estimate()
+            if estimate is None:
+                return None
+            p_t, q_t = estimate
+            return StreamingPose(index - self.latency, p_t[0].float().cpu(), q_t[0].float().cpu())
 
     @torch.inference_mode()
     def push(self, bgr: np.ndarray) -> StreamingPose | None:
-        """Take the next frame ``(H, W, 3)`` uint8 BGR; return the pose of the frame two back, or None.
+        """Take the next frame ``(H, W, 3)`` uint8 BGR; return the pose of the frame ``latency`` back, or None.
 
         The window ending at frame n (t+2 = n) needs the features of frames n-3 … n-1, all
         buffered, and the new pair's flow; frame n's own features are for the next two windows.

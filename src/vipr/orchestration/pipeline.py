@@ -21,15 +21,17 @@ on others, the APR and RPR checkpoints. Dotted options this command does not kno
 (``--trainer.max_epochs 2``) go to every stage. A stage is finished when its ``done.json`` is
 there (written atomically after its test); a rerun skips it. A stage with a checkpoint but no
 ``done.json`` was interrupted: its fit resumes from ``checkpoints/last.ckpt``. ``--redo STAGE``
-trains a stage (and the stages built on it) again. Finally ``<out>/report.json``, ``report.md``,
+trains a stage (and the stages built on it) again. ``--seeds '[0, 1, 2]'`` runs the whole plan
+once per training seed (into ``<out>/seed-<n>``, same data) and reports mean ± sd over seeds. Finally ``<out>/report.json``, ``report.md``,
 the plots and the TUM trajectories are written (:mod:`vipr.runs.report`).
 """
 
 from __future__ import annotations
 
+import json
 import shutil
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import yaml
@@ -90,6 +92,10 @@ def declare(parser) -> None:
     parser.add_argument("--preset", type=str | None, default=None,
                         help="generate the dataset with this vipr synth preset when dataset.root is missing")
     parser.add_argument("--seed", type=int, default=0, help="vipr synth's seed for the generated dataset")
+    parser.add_argument("--seeds", type=list[int] | None, default=None,
+                        help="training seeds: the whole pipeline once per seed (seed_everything) into "
+                             "<out>/seed-<n>, on the same data, and a report of mean ± sd over seeds, "
+                             "e.g. --seeds '[0, 1, 2]'")
     parser.add_argument("--stages", type=Stages, default=Stages(), help="the stage plan (a file of configs/pipelines/)")
     parser.add_argument("--redo", type=list[str], default=[], help="stages to train again although they finished, "
                                                                     "e.g. --redo '[pe]'")
@@ -133,7 +139,29 @@ def pipeline_from_options(options, overrides: list[str]) -> Path:
     name = options.name or "pipeline"
     pipeline = Pipeline(name=name, out=Path(options.out or f"runs/{name}"), dataset=options.dataset,
                         preset=options.preset, seed=options.seed, stages=planned, overrides=overrides)
-    return run(pipeline, list(options.redo))
+    if options.seeds is None:
+        return run(pipeline, list(options.redo))
+    if not options.seeds or len(set(options.seeds)) != len(options.seeds):
+        raise ConfigError(f"--seeds {options.seeds}: give one or more different training seeds, e.g. '[0, 1, 2]'")
+    return run_seeds(pipeline, list(options.seeds), list(options.redo))
+
+
+def run_seeds(pipeline: Pipeline, seeds: list[int], redo: list[str]) -> Path:
+    """The pipeline once per training seed into ``<out>/seed-<n>``, then the report over seeds."""
+    from vipr.runs.report import seed_markdown, seed_report
+
+    reports = {}
+    for seed in seeds:
+        print(f"[vipr pipeline] training seed {seed}", flush=True)
+        seeded = replace(pipeline, out=pipeline.out / f"seed-{seed}",
+                         overrides=["--seed_everything", str(seed), *pipeline.overrides])
+        run(seeded, list(redo))
+        reports[seed] = json.loads((seeded.out / "report.json").read_text())
+    result = seed_report(reports, pipeline.out, name=pipeline.name)
+    print(seed_markdown(result), end="", flush=True)
+    print(f"[vipr pipeline] report over seeds: {pipeline.out / 'report.md'} (per seed: {pipeline.out}/seed-<n>/)",
+          flush=True)
+    return pipeline.out
 
 
 def run_cli(arguments: list[str]) -> None:

@@ -15,12 +15,16 @@ Outputs (in ``--out``):
 * ``trajectories.png`` (the paper's Fig. 4: ground truth, APR and ViPR from above),
   ``rpr_displacements.png`` (Fig. 5: the RPR's displacements per axis against the truth),
   ``error_cdf.png`` (position error CDFs of every method).
+* with several training seeds (``vipr pipeline --seeds``, :func:`seed_report`): one report per
+  seed in ``seed-<n>/`` and, in ``--out``, per method the mean and standard deviation over seeds
+  of the median errors, ViPR's improvement over APR-only per seed and how many seeds improved.
 * ``trajectories/<sequence>_<method>.tum`` and ``<sequence>_gt.tum`` (``timestamp x y z qx qy qz qw``,
   the timestamp being the frame index in seconds unless the dataset has timestamps), for evo_ape/evo_rpe.
 """
 
 from __future__ import annotations
 
+import statistics
 from pathlib import Path
 
 from vipr.core.errors import ConfigError
@@ -157,3 +161,59 @@ def build_report(folders: list[str | Path], out: str | Path, *, dataset: dict | 
     atomic_write_json(out / "report.json", report)
     atomic_write_text(out / "report.md", markdown(report))
     return report
+
+
+def spread(values: list[float]) -> dict:
+    """``{"mean", "sd", "values"}``; the sample standard deviation (0 for one value)."""
+    return {"mean": statistics.fmean(values), "sd": statistics.stdev(values) if len(values) > 1 else 0.0,
+            "values": values}
+
+
+def seed_report(reports: dict[int, dict], out: str | Path, *, name: str | None = None) -> dict:
+    """Combine one report per training seed into ``out``/report.json and report.md.
+
+    Args:
+        reports: seed → that seed's report (as :func:`build_report` returns it).
+
+    Returns ``{"dataset", "seeds", "methods": {method: {"position_median_m": spread,
+    "orientation_median_deg": spread}}, "improvement_percent": spread, "improved": n}``, over
+    the seeds in which the method ran.
+    """
+    seeds = sorted(reports)
+    methods: dict[str, dict] = {}
+    for method in ordered({m: None for report in reports.values() for m in report["methods"]}):
+        rows = [reports[seed]["methods"][method]["overall"] for seed in seeds if method in reports[seed]["methods"]]
+        methods[method] = {key: spread([row[key] for row in rows])
+                           for key in ("position_median_m", "orientation_median_deg")}
+        methods[method]["seeds"] = len(rows)
+    gains = [reports[seed]["improvement_percent"] for seed in seeds
+             if reports[seed].get("improvement_percent") is not None]
+    report = {"dataset": name or next(iter(reports.values()))["dataset"], "seeds": seeds, "methods": methods,
+              "improvement_percent": spread(gains) if gains else None,
+              "improved": sum(gain > 0 for gain in gains),
+              "per_seed": {str(seed): {"improvement_percent": reports[seed].get("improvement_percent"),
+                                       **{method: reports[seed]["methods"][method]["overall"]
+                                          for method in reports[seed]["methods"]}} for seed in seeds}}
+    out = Path(out)
+    atomic_write_json(out / "report.json", report)
+    atomic_write_text(out / "report.md", seed_markdown(report))
+    return report
+
+
+def seed_markdown(report: dict) -> str:
+    """Per method the mean ± sd over seeds of the median errors, and ViPR's gain per seed."""
+    seeds = report["seeds"]
+    lines = [f"# {report['dataset']}: median position (m) / orientation (°) error on the test split, "
+             f"mean ± sd over {len(seeds)} training seeds ({', '.join(map(str, seeds))})", "",
+             "| method | position (m) | orientation (°) | seeds |", "| --- | --- | --- | --- |"]
+    for method, values in report["methods"].items():
+        position, orientation = values["position_median_m"], values["orientation_median_deg"]
+        lines.append(f"| {METHOD_TITLES.get(method, method)} | {position['mean']:.3f} ± {position['sd']:.3f} | "
+                     f"{orientation['mean']:.2f} ± {orientation['sd']:.2f} | {values['seeds']} |")
+    gain = report.get("improvement_percent")
+    if gain:
+        per_seed = ", ".join(f"seed {seed}: {report['per_seed'][str(seed)]['improvement_percent']:+.1f} %"
+                             for seed in seeds if report["per_seed"][str(seed)]["improvement_percent"] is not None)
+        lines += ["", f"ViPR vs APR-only (median position): {gain['mean']:+.1f} ± {gain['sd']:.1f} %; "
+                      f"improved in {report['improved']} of {len(gain['values'])} seeds ({per_seed})."]
+    return "\n".join(lines) + "\n"

@@ -8,6 +8,8 @@ which only the trainer knows; :meth:`vipr.stages.base.StageModule.configure_opti
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 
@@ -30,6 +32,9 @@ class OneCycle(torch.optim.lr_scheduler.OneCycleLR):
 
     def __init__(self, optimizer: torch.optim.Optimizer, total_steps: int = 1000, warmup_fraction: float = 0.2,
                  start_divisor: float = 25.0, final_divisor: float = 1e3):
+        # torch's phases divide by the warm-up's length in steps: a run of a handful of steps
+        # (a smoke test, a debug overlay) still gets at least two warm-up steps.
+        total_steps = max(int(total_steps), math.ceil(2.0 / warmup_fraction))
         super().__init__(optimizer, max_lr=[group["lr"] for group in optimizer.param_groups], total_steps=total_steps,
                          pct_start=warmup_fraction, div_factor=start_divisor, final_div_factor=final_divisor,
                          cycle_momentum=False)
