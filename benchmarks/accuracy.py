@@ -1,6 +1,6 @@
 """Accuracy against the paper's baselines and a classical fusion, on the synthetic presets.
 
-    python benchmarks/accuracy.py [--quick] [--presets industry2 industry3 sevenscenes] [--threads N]
+    python benchmarks/accuracy.py [--quick] [--presets industry2 industry3 sevenscenes] [--seeds 0 1 2] [--threads N]
 
 Per preset: the data (``vipr synth``), then ``vipr pipeline`` on a pipeline YAML written
 here (stages apr, rpr, pe, posenet, apr_lstm, e2e, each from its ``configs/*_quickstart.yaml``
@@ -8,11 +8,14 @@ with the preset's data root, this script's sizes in the dataset section and its 
 ``arguments``), then the
 classical fusion (:mod:`vipr.baselines.fusion`: EKF at ViPR's one-frame look-ahead, and the RTS smoother
 over the whole sequence) on the pipeline's apr and rpr runs, then ``vipr.runs.report.build_report``
-over all of them. Prints the paper's Table 1 per preset and a summary with the improvement
-columns; writes ``benchmarks/results/accuracy.json``: one report.json-shaped object per preset,
-with a ``benchmark`` entry (mode, sizes, epochs, timings, load, the fusion's noise model).
+over all of them. With ``--seeds`` all of it once per training seed (``seed_everything``; the data
+stays the same) into ``<out>/<preset>/seed-<n>``. Prints the paper's Table 1 per preset and run,
+then per preset and method the mean ± sd over seeds of the median errors and the improvements
+per seed (ViPR vs APR-only, EKF vs APR-only, ViPR vs EKF) with how many seeds agree; writes
+``benchmarks/results/accuracy.json``: per preset ``{"seeds": {n: report.json-shaped object with a
+``benchmark`` entry (mode, sizes, epochs, timings, load, the fusion's noise model)}, "summary"}``.
 
-``--quick`` (a CPU: 11 minutes at load 2-4 on the 2-core machine): 64×48 images, 32² crops, tens
+``--quick`` (a CPU, about 11 minutes a seed on the 2-core machine): 64×48 images seen whole at 43×32, tens
 of frames per sequence, 8 epochs for the image stages: figures from undertrained networks on a
 few hundred frames, to exercise every method end to end. The full mode (a GPU): the presets at
 their own size and length, more epochs.
@@ -35,12 +38,12 @@ PRESETS = ("industry2", "industry3", "sevenscenes")
 STAGES = ("apr", "rpr", "pe", "posenet", "apr_lstm", "e2e")
 
 # --quick: frames per sequence (industry2 has 3 cameras, industry3 4 cameras and 2 training
-# drives, sevenscenes 1 camera and 2 training sequences), so a few hundred frames each, 32² crops,
+# drives, sevenscenes 1 camera and 2 training sequences), so a few hundred frames each, whole 43×32 frames,
 # and no loader workers (on 2 busy cores the worker processes only compete with training).
 QUICK_DATA = {"industry2": {"frames": 80, "width": 64, "height": 48},
               "industry3": {"frames": 40, "width": 64, "height": 48},
               "sevenscenes": {"frames": 100, "width": 64, "height": 48}}
-QUICK_IMAGES = {"short_side": 32, "crop": 32}
+QUICK_IMAGES = {"short_side": 32, "crop": None}
 # The RPR and PE train on cached zone features / stage predictions in seconds an epoch (30 RPR
 # epochs: 8 s), the image stages take ~10 s an epoch: the small stages get many more epochs.
 QUICK_EPOCHS = {"apr": 8, "posenet": 8, "apr_lstm": 8, "rpr": 300, "pe": 150, "e2e": 2}
@@ -58,27 +61,28 @@ def load_average() -> float:
     return os.getloadavg()[0]
 
 
-def stage_arguments(stage: str, epochs: dict, loader: dict, accelerator: str) -> list[str]:
+def stage_arguments(stage: str, epochs: dict, loader: dict, accelerator: str, seed: int) -> list[str]:
     arguments = ["--trainer.max_epochs", str(epochs[stage]), "--trainer.accelerator", accelerator,
-                 "--trainer.enable_progress_bar", "false"]
+                 "--trainer.enable_progress_bar", "false", "--seed_everything", str(seed)]
     if stage != "pe":
         arguments += ["--data.init_args.stride", str(loader["stride"])]
     return arguments
 
 
 def pipeline_yaml(preset: str, root: Path, out: Path, images: dict, epochs: dict, loader: dict,
-                  accelerator: str) -> str:
+                  accelerator: str, seed: int) -> str:
     import yaml
 
     dataset = {**yaml.safe_load((REPO / "configs" / "datasets" / "quickstart.yaml").read_text()), "root": str(root),
                "holdout_fraction": HOLDOUT, "num_workers": loader["num_workers"], **images}
     stages = {stage: {"configs": [str(REPO / "configs" / f"{stage}_quickstart.yaml")],
-                      "arguments": stage_arguments(stage, epochs, loader, accelerator)} for stage in STAGES}
+                      "arguments": stage_arguments(stage, epochs, loader, accelerator, seed)} for stage in STAGES}
     config = {"name": preset, "out": str(out), "dataset": dataset, "preset": preset, "seed": 0, "stages": stages}
     return yaml.safe_dump(config, sort_keys=False)
 
 
-def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerator: str, redo: bool) -> dict:
+def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerator: str, redo: bool,
+               seed: int = 0) -> dict:
     from vipr.baselines.fusion import fuse_runs, method_name
     from vipr.orchestration.cli import main
     from vipr.runs.report import build_report, markdown
@@ -86,7 +90,7 @@ def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerato
 
     started = time.monotonic()
     load_start = load_average()
-    root, out = data_base / preset, base / preset
+    root, out = data_base / preset, base / preset / f"seed-{seed}"
     sizes = QUICK_DATA[preset] if quick else {}
     if not root.is_dir():
         print(f"[accuracy] {preset}: generating {root} {sizes or '(full preset)'}", flush=True)
@@ -99,7 +103,7 @@ def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerato
     # Stages a previous run finished (the pipeline skips them): their training is not in wall_s.
     reused = [stage for stage in STAGES if (out / stage / "done.json").is_file()]
     config = out / "pipeline.yaml"
-    config.write_text(pipeline_yaml(preset, root, out, images, epochs, loader, accelerator))
+    config.write_text(pipeline_yaml(preset, root, out, images, epochs, loader, accelerator, seed))
     if main(["pipeline", "--config", str(config)]) != 0:
         raise SystemExit(f"[accuracy] {preset}: the pipeline failed (see above)")
     timings = {"pipeline_s": round(time.monotonic() - started, 1)}
@@ -114,10 +118,10 @@ def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerato
               f"{metrics['orientation_median_deg']:.2f}°", flush=True)
         fusion_folders.append(folder)
     report = build_report([out / stage for stage in STAGES] + fusion_folders, out,
-                          dataset={"root": str(root), "format": "7scenes", "scenes": None}, name=preset)
+                          dataset={"root": str(root), "format": "7scenes", "scenes": None}, name=f"{preset} (seed {seed})")
     print(markdown(report), end="", flush=True)
     report["benchmark"] = {
-        "mode": "quick" if quick else "full", "data": {"root": str(root), **sizes},
+        "mode": "quick" if quick else "full", "seed": seed, "data": {"root": str(root), **sizes},
         "images": images, "epochs": epochs, "loader": loader, "holdout_fraction": HOLDOUT, "accelerator": accelerator,
         "wall_s": round(time.monotonic() - started, 1), "reused_stages": reused, **timings,
         "load_average_start": round(load_start, 2), "load_average_end": round(load_average(), 2),
@@ -131,29 +135,62 @@ def median_position(report: dict, method: str) -> float | None:
     return None if values is None else values["overall"]["position_median_m"]
 
 
-def gain(reference: float | None, value: float | None) -> str:
-    if reference is None or value is None or reference <= 0:
-        return "–"
-    return f"{100.0 * (reference - value) / reference:+.1f} %"
+def gains(report: dict) -> dict[str, float | None]:
+    """The three improvement columns of one run, in % of the reference's median position error."""
+    apr, vipr, ekf = (median_position(report, name) for name in ("apr", "vipr", "fusion_ekf"))
+
+    def percent(reference, value):
+        return None if reference is None or value is None or reference <= 0 else 100.0 * (reference - value) / reference
+
+    return {"vipr_vs_apr": percent(apr, vipr), "ekf_vs_apr": percent(apr, ekf), "vipr_vs_ekf": percent(ekf, vipr)}
 
 
-def summary(reports: dict[str, dict]) -> str:
-    from vipr.runs.report import METHOD_TITLES, ordered
+def seed_summary(runs: dict[int, dict]) -> dict:
+    """Over the seeds of one preset: per method mean ± sd of the medians; per column the gains per seed."""
+    from vipr.runs.report import ordered, spread
+
+    methods = ordered({name: None for report in runs.values() for name in report["methods"]})
+    summary = {"seeds": sorted(runs), "methods": {}, "gains": {}}
+    for name in methods:
+        rows = [report["methods"][name]["overall"] for report in runs.values() if name in report["methods"]]
+        summary["methods"][name] = {key: spread([row[key] for row in rows])
+                                    for key in ("position_median_m", "orientation_median_deg")}
+    for column in ("vipr_vs_apr", "ekf_vs_apr", "vipr_vs_ekf"):
+        values = [gains(report)[column] for report in runs.values()]
+        values = [value for value in values if value is not None]
+        if values:
+            summary["gains"][column] = {**spread(values), "positive": sum(value > 0 for value in values)}
+    return summary
+
+
+def summary_text(summaries: dict[str, dict]) -> str:
+    from vipr.runs.report import METHOD_TITLES
 
     methods = []
-    for report in reports.values():
-        methods += [name for name in ordered(report["methods"]) if name not in methods]
-    header = ["preset", *(METHOD_TITLES.get(name, name) for name in methods),
-              "ViPR vs APR-only", "EKF vs APR-only", "ViPR vs EKF"]
-    lines = ["Median position error (m) / orientation error (°), overall test split:", "",
-             "| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    for preset, report in reports.items():
+    for summary in summaries.values():
+        methods += [name for name in summary["methods"] if name not in methods]
+    lines = ["Median position error (m) / orientation error (°), overall test split, mean ± sd over seeds:", "",
+             "| preset | seeds | " + " | ".join(METHOD_TITLES.get(name, name) for name in methods) + " |",
+             "|" + " --- |" * (len(methods) + 2)]
+    for preset, summary in summaries.items():
         cells = []
         for name in methods:
-            values = report["methods"].get(name, {}).get("overall")
-            cells.append(f"{values['position_median_m']:.2f} / {values['orientation_median_deg']:.1f}" if values else "–")
-        apr, vipr, ekf = (median_position(report, name) for name in ("apr", "vipr", "fusion_ekf"))
-        lines.append("| " + " | ".join([preset, *cells, gain(apr, vipr), gain(apr, ekf), gain(ekf, vipr)]) + " |")
+            values = summary["methods"].get(name)
+            cells.append("–" if values is None else
+                         f"{values['position_median_m']['mean']:.2f} ± {values['position_median_m']['sd']:.2f} / "
+                         f"{values['orientation_median_deg']['mean']:.1f} ± {values['orientation_median_deg']['sd']:.1f}")
+        lines.append(f"| {preset} | {len(summary['seeds'])} | " + " | ".join(cells) + " |")
+    titles = {"vipr_vs_apr": "ViPR vs APR-only", "ekf_vs_apr": "EKF vs APR-only", "vipr_vs_ekf": "ViPR vs EKF"}
+    lines += ["", "Improvement of the median position error (mean ± sd over seeds; seeds with a gain; per seed):", "",
+              "| preset | " + " | ".join(titles.values()) + " |", "|" + " --- |" * (len(titles) + 1)]
+    for preset, summary in summaries.items():
+        cells = []
+        for column in titles:
+            value = summary["gains"].get(column)
+            cells.append("–" if value is None else
+                         f"{value['mean']:+.1f} ± {value['sd']:.1f} % ({value['positive']}/{len(value['values'])}: "
+                         + ", ".join(f"{v:+.1f}" for v in value["values"]) + ")")
+        lines.append(f"| {preset} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -161,6 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="small data and few epochs (a CPU, ≲15 min)")
     parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (the data stays the same)")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads (default 1: on busy cores more threads spin and stall)")
     parser.add_argument("--accelerator", default="cpu", choices=["cpu", "gpu", "auto"])
@@ -183,16 +221,20 @@ def main(argv: list[str] | None = None) -> int:
           f"accelerator {options.accelerator}, torch {torch.__version__}, load average {load_average():.2f}, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, mode {'quick' if options.quick else 'full'}",
           flush=True)
-    reports = {}
+    results = {}
     for preset in options.presets:
-        reports[preset] = run_preset(preset, options.quick, base, data_base, options.accelerator, options.redo)
-    text = summary(reports)
+        runs = {seed: run_preset(preset, options.quick, base, data_base, options.accelerator, options.redo, seed)
+                for seed in options.seeds}
+        results[preset] = {"seeds": {str(seed): report for seed, report in runs.items()}, "summary": seed_summary(runs)}
+    text = summary_text({preset: result["summary"] for preset, result in results.items()})
     print("\n" + text, end="")
     print(f"total {time.monotonic() - started:.0f} s, load average {load_average():.2f}; written {result_path}")
     from vipr.core.files import atomic_write_json
 
     previous = json.loads(result_path.read_text()) if result_path.is_file() else {}
-    atomic_write_json(result_path, {**previous, **reports})
+    # Entries of the old one-run format (a report per preset) are replaced, not merged.
+    previous = {preset: value for preset, value in previous.items() if "summary" in value}
+    atomic_write_json(result_path, {**previous, **results})
     return 0
 
 

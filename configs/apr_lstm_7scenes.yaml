@@ -11,6 +11,9 @@ model:
     alpha: 1.0
     beta: 30.0
     learning_rate: 1.0e-4
+    # torchvision's ImageNet GoogLeNet, by name (downloaded once into the torch hub cache under
+    # TORCH_HOME; or a local path). PoseNet (Kendall et al.) also started from pretrained weights.
+    pretrained_backbone: imagenet
     backbone_learning_rate: 1.0e-5
 data:
   class_path: vipr.data.datamodule.PoseDataModule

@@ -2,7 +2,7 @@
 dataset: datasets/quickstart.yaml
 trainer:
   default_root_dir: runs/quickstart/e2e
-  max_epochs: 2
+  max_epochs: 1
 model:
   class_path: vipr.stages.e2e.E2EModule
   init_args:

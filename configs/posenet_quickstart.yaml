@@ -2,8 +2,8 @@
 dataset: datasets/quickstart.yaml
 trainer:
   default_root_dir: runs/quickstart/posenet
-  max_epochs: 12
-  check_val_every_n_epoch: 4
+  max_epochs: 10
+  check_val_every_n_epoch: 5
 model:
   class_path: vipr.stages.apr.APRModule
   init_args:

@@ -14,6 +14,31 @@ os.environ["WANDB_MODE"] = "disabled"
 # two threads, 6.7 s with one, at load average 4). Set before torch is imported.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import tempfile
+
+# torch.hub's cache for every test and every `vipr` process they start, pre-seeded with generated
+# weights under the file names torchvision's weight enums download (random values, the released
+# layout): the real loading code runs and nothing is downloaded. tests/test_pretrained.py covers
+# downloads from a loopback server and the offline error.
+os.environ["TORCH_HOME"] = tempfile.mkdtemp(prefix="vipr-torch-home-")
+
+
+def seed_torch_home() -> None:
+    import torch
+    import torchvision
+
+    from vipr.core.weights import hub_cache_file
+
+    weights = torchvision.models.get_model_weights("googlenet")["IMAGENET1K_V1"]
+    target = hub_cache_file(weights.url)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(0)
+    network = torchvision.models.googlenet(weights=None, aux_logits=True, init_weights=True)
+    torch.save(network.state_dict(), target)
+
+
+seed_torch_home()
+
 from vipr.synth import synth
 
 

@@ -186,3 +186,12 @@ def test_median_summary():
     assert summary["sequences"]["b"]["orientation_median_deg"] == pytest.approx(35.0)
     with pytest.raises(ValueError, match="at least one"):
         g.median_summary(torch.zeros(0), torch.zeros(0))
+
+
+def test_recall_counts_frames_within_both_thresholds():
+    pe = torch.tensor([0.04, 0.04, 0.3, 6.0])
+    oe = torch.tensor([4.0, 6.0, 1.0, 1.0])
+    summary = g.median_summary(pe, oe, ["a", "a", "b", "b"], thresholds=((0.05, 5.0), (0.5, 5.0), (5.0, 10.0)))
+    assert summary["recall"] == {"0.05m_5deg": 0.25, "0.5m_5deg": 0.5, "5m_10deg": 0.75}
+    assert summary["sequences"]["b"]["recall"]["0.5m_5deg"] == 0.5
+    assert set(g.median_summary(pe, oe)["recall"]) == {"0.05m_5deg", "0.25m_2deg", "0.5m_5deg", "5m_10deg"}

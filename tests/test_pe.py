@@ -205,3 +205,41 @@ def test_pipeline_config_errors_name_the_key(tmp_path, capsys):
     config.write_text(yaml.safe_dump({"dataset": {"root": "x"}, "stages": {"pe": {"configs": [str(CONFIGS / "pe_quickstart.yaml")]}}}))
     assert main(["pipeline", "--config", str(config)]) == 2
     assert "stage pe needs the stages apr and rpr" in capsys.readouterr().err
+
+
+def test_pipeline_over_seeds_reports_mean_and_sd(synthetic_root, tmp_path):
+    """--seeds runs the plan once per training seed on the same data, each seed its own weights."""
+    out = tmp_path / "runs"
+    config = write_pipeline(tmp_path, synthetic_root, out, stages=("apr", "rpr", "pe"))
+    assert main(["pipeline", "--config", str(config), "--seeds", "[3, 4]"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["seeds"] == [3, 4]
+    assert set(report["methods"]) == {"apr", "vipr", "fusion_ekf"}
+    per_seed = [json.loads((out / f"seed-{seed}" / "report.json").read_text()) for seed in (3, 4)]
+    values = [run["methods"]["apr"]["overall"]["position_median_m"] for run in per_seed]
+    assert report["methods"]["apr"]["position_median_m"]["values"] == pytest.approx(values)
+    assert report["improvement_percent"]["values"] == pytest.approx([run["improvement_percent"] for run in per_seed])
+    for seed in (3, 4):
+        assert yaml.safe_load((out / f"seed-{seed}" / "apr" / "config.yaml").read_text())["seed_everything"] == seed
+    weights = [torch.load(out / f"seed-{seed}" / "apr" / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+               for seed in (3, 4)]
+    assert any(not torch.equal(weights[0][key], weights[1][key]) for key in weights[0])
+    assert "mean ± sd over 2 training seeds" in (out / "report.md").read_text()
+
+
+def test_predict_and_the_report_stamp_a_frame_alike(pipeline_run, synthetic_root, tmp_path):
+    """evo pairs poses by timestamp: vipr predict's TUM lines carry the report's time for each frame."""
+    _, out = pipeline_run
+    folder = synthetic_root / "warehouse" / "seq-03"
+    poses = tmp_path / "poses.tum"
+    assert main(["predict", "--pe_checkpoint", str(out / "pe" / "checkpoints" / "last.ckpt"),
+                 "--images", str(folder), "--out", str(poses)]) == 0
+
+    def stamps(path):
+        return [float(line.split()[0]) for line in path.read_text().splitlines() if not line.startswith("#")]
+
+    predicted, truth = stamps(poses), stamps(out / "trajectories" / "warehouse_seq-03_gt.tum")
+    assert predicted and set(predicted) <= set(truth)
+    # Frame n of the folder is frame n of the sequence: the same stamp, the frame index in seconds.
+    first = int(predicted[0])
+    assert predicted == [float(frame) for frame in range(first, first + len(predicted))]

@@ -48,6 +48,8 @@ __all__ = [
     "orientation_error_deg",
     "pose_loss",
     "median_summary",
+    "recall_key",
+    "RECALL_THRESHOLDS",
 ]
 
 
@@ -291,10 +293,21 @@ def pose_loss(
     return (alpha * position_term + beta * rotation_term).mean()
 
 
+#: (metres, degrees) pairs at which :func:`median_summary` reports recall: (5 cm, 5°) as 7-Scenes
+#: papers report it, and the three thresholds of long-term localisation benchmarks.
+RECALL_THRESHOLDS: tuple[tuple[float, float], ...] = ((0.05, 5.0), (0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
+
+
+def recall_key(metres: float, degrees: float) -> str:
+    """The ``recall`` entry of a threshold pair, e.g. ``0.05m_5deg``."""
+    return f"{metres:g}m_{degrees:g}deg"
+
+
 def median_summary(
     position_errors: torch.Tensor,
     orientation_errors: torch.Tensor,
     sequences: list[str] | None = None,
+    thresholds: tuple[tuple[float, float], ...] = RECALL_THRESHOLDS,
 ) -> dict:
     """Median errors overall and per sequence, in the ``metrics.json`` shape (docs/design.md §5).
 
@@ -302,10 +315,12 @@ def median_summary(
         position_errors: ``(N,)`` metres.
         orientation_errors: ``(N,)`` degrees.
         sequences: the sequence name of each of the N frames, or None for no breakdown.
+        thresholds: (metres, degrees) pairs for ``recall``: the share of frames within both.
 
     Returns:
-        ``{"position_median_m", "orientation_median_deg", "frames", "sequences": {name: {...}}}``
-        with plain Python floats.
+        ``{"position_median_m", "orientation_median_deg", "position_mean_m", "orientation_mean_deg",
+        "frames", "recall": {"0.05m_5deg": share, …}, "sequences": {name: {...}}}`` with plain
+        Python floats.
     """
     if position_errors.shape != orientation_errors.shape or position_errors.dim() != 1:
         raise ValueError(
@@ -324,6 +339,8 @@ def median_summary(
             "position_mean_m": float(pe.double().mean()),
             "orientation_mean_deg": float(oe.double().mean()),
             "frames": int(pe.numel()),
+            "recall": {recall_key(metres, degrees): float(((pe <= metres) & (oe <= degrees)).double().mean())
+                       for metres, degrees in thresholds},
         }
 
     result = summary(position_errors, orientation_errors)

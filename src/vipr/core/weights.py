@@ -21,6 +21,9 @@ from vipr.core.errors import ConfigError
 
 # How many offending keys an error message lists.
 SHOWN_KEYS = 4
+#: ``pretrained_backbone`` of a stage rebuilt from its checkpoint: it started from pretrained
+#: weights (so it is set up for them) but its trained weights come from the checkpoint.
+FROM_CHECKPOINT = "checkpoint"
 
 
 class UnreadableWeights(ConfigError):
@@ -99,3 +102,50 @@ def load_weights_file(network: nn.Module, path: str | Path, *, key: str, expecte
     state = state_dict_of(read_weights(path, key=key, expected=expected), key=key, path=path, expected=expected)
     state = {name: value for name, value in state.items() if name.split(".")[0] not in ignore}
     load_state_dict_checked(network, state, key=key, path=path, expected=expected)
+
+
+#: Seconds a weights download waits for the server before it gives up (offline machines fail fast).
+DOWNLOAD_TIMEOUT_S = 10.0
+
+
+def hub_cache_file(url: str) -> Path:
+    """Where ``torch.hub`` keeps the download of ``url``: ``<TORCH_HOME>/hub/checkpoints/<file name>``."""
+    from urllib.parse import urlparse
+
+    import torch.hub
+
+    return Path(torch.hub.get_dir()) / "checkpoints" / Path(urlparse(url).path).name
+
+
+def fetch_to_hub_cache(url: str, *, key: str, expected: str, progress: bool = True) -> Path:
+    """The file of ``url`` in torch.hub's cache, downloaded there first if it is missing.
+
+    The download is torch.hub's: into a temporary file beside the target, renamed into place when
+    complete (an interrupted download leaves no file that looks finished), and checked against the
+    sha256 prefix in the file name where the publisher puts one there (torchvision's
+    ``name-<hash>.pth``). A server that does not answer within :data:`DOWNLOAD_TIMEOUT_S` is an
+    error naming the file to place in the cache and where it comes from.
+    """
+    import re
+    import socket
+    import urllib.error
+
+    import torch.hub
+
+    target = hub_cache_file(url)
+    if target.is_file():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    digest = re.search(r"-([a-f0-9]{8,})\.", target.name)
+    previous = socket.getdefaulttimeout()
+    socket.setdefaulttimeout(DOWNLOAD_TIMEOUT_S)
+    try:
+        torch.hub.download_url_to_file(url, str(target), digest.group(1) if digest else None, progress=progress)
+    except (urllib.error.URLError, OSError, RuntimeError, ValueError) as error:
+        reason = getattr(error, "reason", None) or error
+        raise ConfigError(f"{key}: {target.name} is not in the torch hub cache and could not be downloaded "
+                          f"({reason}); download {url} and place it at {target} (TORCH_HOME={target.parents[2]}), "
+                          f"or give a local path to {expected}") from None
+    finally:
+        socket.setdefaulttimeout(previous)
+    return target

@@ -56,7 +56,7 @@ from vipr.data.resumable import ResumableDataLoader, ResumableSampler, trainer_p
 from vipr.data.settings import DatasetSettings
 from vipr.flow.settings import FlowSettings
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 Remedy = Literal["augmented", "noise", "both", "none"]
 SPLITS = {"fit": ["train", "validation"], "validate": ["validation"], "test": ["test"], "predict": ["test"]}
 
@@ -140,9 +140,14 @@ def compute_window_predictions(apr, rpr, loader, augmentation, device: torch.dev
     apr.eval().to(device)
     rpr.eval().to(device)
     parts: dict[str, list] = {name: [] for name in ("sequences", "starts", "p", "q", "dp", "dq")}
+    # An APR without a temporal model sees each frame on its own: a frame shared by three
+    # windows goes through the encoder once (each head's pose of it kept), not three times.
+    frames: dict[tuple[str, int], tuple[torch.Tensor, torch.Tensor]] | None = {} if apr.per_frame else None
     for batch in tqdm(loader, desc=description, unit="batch", disable=not progress, leave=False):
-        images = augmentation(batch["images"].to(device), train=augment)
-        p, q = apr(images)
+        if frames is None:
+            p, q = apr(augmentation(batch["images"].to(device), train=augment))
+        else:
+            p, q = _per_frame_poses(apr, batch, augmentation, device, augment, frames)
         dp, dq = rpr(batch["zones"].to(device))
         parts["sequences"].extend(batch["sequence"])
         parts["starts"].append(batch["start"].long())
@@ -150,6 +155,30 @@ def compute_window_predictions(apr, rpr, loader, augmentation, device: torch.dev
             parts[name].append(value.float().cpu())
     return WindowPredictions(sequences=parts["sequences"],
                              **{name: torch.cat(parts[name]) for name in ("starts", "p", "q", "dp", "dq")})
+
+
+def _per_frame_poses(apr, batch: dict, augmentation, device: torch.device, augment: bool,
+                     frames: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """The APR's poses ``(B, 3, 3)``, ``(B, 3, 4)`` of a batch of windows, each new frame encoded once.
+
+    ``frames`` maps (sequence, frame index) to every head's pose of that frame; head k answers for
+    window frame k. With ``augment`` each frame gets its own random augmentation.
+    """
+    images = batch["images"]
+    keys = [[(name, int(start) + k) for k in range(images.shape[1])] for name, start in zip(batch["sequence"],
+                                                                                              batch["start"])]
+    new = {}
+    for row, window in enumerate(keys):
+        for k, key in enumerate(window):
+            if key not in frames and key not in new:
+                new[key] = images[row, k]
+    if new:
+        stacked = augmentation(torch.stack(list(new.values()))[:, None].to(device), train=augment)[:, 0]
+        p_heads, q_heads = apr.every_head(stacked)
+        frames.update({key: (p_heads[i], q_heads[i]) for i, key in enumerate(new)})
+    p = torch.stack([torch.stack([frames[key][0][k] for k, key in enumerate(window)]) for window in keys])
+    q = torch.stack([torch.stack([frames[key][1][k] for k, key in enumerate(window)]) for window in keys])
+    return p, q
 
 
 def load_or_compute(path: Path, compute: Callable[[], WindowPredictions]) -> WindowPredictions:

@@ -59,10 +59,12 @@ def folder_images(folder: str | Path, pattern: str | None = None) -> list[Path]:
     return paths
 
 
-def folder_frames(folder: str | Path, fps: float, pattern: str | None = None) -> Iterator[Frame]:
-    """Frames of an image folder; timestamps ``index / fps`` (image files carry no time)."""
+def folder_frames(folder: str | Path, fps: float | None = None, pattern: str | None = None) -> Iterator[Frame]:
+    """Frames of an image folder; timestamps ``index / fps`` (image files carry no time), or with
+    no ``fps`` the frame index in seconds, as the report's TUM files of a dataset without
+    timestamps (vipr.runs.report), so that evo pairs the two frame by frame."""
     for index, path in enumerate(folder_images(folder, pattern)):
-        yield Frame(index, index / fps, path.name, decode_bgr(path))
+        yield Frame(index, float(index) if fps is None else index / fps, path.name, decode_bgr(path))
 
 
 def video_frames(path: str | Path) -> Iterator[Frame]:

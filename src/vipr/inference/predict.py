@@ -72,7 +72,7 @@ def csv_text(results: list[tuple[Frame, StreamingPose]], sequence: str) -> str:
 
 def predict(*, images: str | None, video: str | None, pe_checkpoint: str, apr_checkpoint: str | None = None,
             rpr_checkpoint: str | None = None, flow_weights: str | None = None, outputs: list[str],
-            pattern: str | None = None, fps: float = 30.0, sequence: str | None = None, device: str = "cpu") -> None:
+            pattern: str | None = None, fps: float | None = None, sequence: str | None = None, device: str = "cpu") -> None:
     """Streaming ViPR over the frames of ``images`` (a folder) or ``video``, poses written to ``outputs``."""
     formats = [(path, output_format(path)) for path in outputs]
     source = Path(images or video).expanduser()

@@ -18,7 +18,7 @@ import torchvision
 from torch import nn
 
 from vipr.core.errors import ConfigError
-from vipr.core.weights import load_weights_file
+from vipr.core.weights import FROM_CHECKPOINT, fetch_to_hub_cache, load_weights_file
 
 Backbone = Literal["googlenet", "resnet18", "resnet34", "mobilenet_v3_small"]
 
@@ -43,6 +43,16 @@ BACKBONES: dict[str, BackboneSpec] = {
 }
 # The paper's encoder's feature width (GoogLeNet).
 FEATURE_SIZE = BACKBONES["googlenet"].features
+#: ``pretrained`` by name: torchvision's ImageNet weights of the backbone, through its weight enum.
+IMAGENET = "imagenet"
+
+
+def imagenet_weights_file(backbone: str, *, key: str = "model.pretrained_backbone") -> Path:
+    """torchvision's ImageNet weights of ``backbone`` (its ``IMAGENET1K_V1`` enum entry), in the
+    torch hub cache under ``TORCH_HOME``, downloaded once as torchvision itself does."""
+    weights = torchvision.models.get_model_weights(backbone)["IMAGENET1K_V1"]
+    return fetch_to_hub_cache(weights.url, key=f"{key} {IMAGENET}",
+                              expected=f"torchvision's ImageNet {backbone} weights ({key} /path/to/file.pth)")
 
 
 class Encoder(nn.Module):
@@ -55,7 +65,8 @@ class Encoder(nn.Module):
 
     Args:
         backbone: ``googlenet`` (the paper's), ``resnet18``, ``resnet34`` or ``mobilenet_v3_small``.
-        pretrained: a local file of torchvision's ImageNet weights for that network, or None.
+        pretrained: ``imagenet`` (torchvision's ImageNet weights by name, from the torch hub
+            cache, downloaded once), a local file of those weights, or None (random init).
     """
 
     def __init__(self, backbone: Backbone = "googlenet", pretrained: str | Path | None = None):
@@ -65,10 +76,14 @@ class Encoder(nn.Module):
         spec = BACKBONES[backbone]
         network = spec.build()
         if backbone == "googlenet":
+            # ImageNet weights expect torchvision's input transform, also once they come from a
+            # stage checkpoint of a network that started from them.
             network.transform_input = pretrained is not None
             network.dropout = nn.Identity()
         setattr(network, spec.classifier, nn.Identity())
-        if pretrained is not None:
+        if pretrained == IMAGENET:
+            pretrained = imagenet_weights_file(backbone)
+        if pretrained is not None and pretrained != FROM_CHECKPOINT:
             load_weights_file(network, pretrained, key="model.pretrained_backbone",
                               expected=f"torchvision's ImageNet {backbone} weights", ignore=spec.unused)
         self.backbone = backbone
@@ -104,7 +119,7 @@ class AbsolutePoseNet(nn.Module):
             the T features before the heads, the paper's APR+LSTM baseline).
         lstm_hidden: hidden units of that LSTM.
         backbone: the encoder network (:class:`Encoder`).
-        pretrained_backbone: local path of its ImageNet weights, or None for random init.
+        pretrained_backbone: ``imagenet``, a local path of its ImageNet weights, or None for random init.
     """
 
     def __init__(

@@ -12,7 +12,7 @@ relative pose ``[Δp_j, Δq_j]`` of the pair (j, j+1). Two encodings of those in
   pose of t (:func:`relative_pose_votes`), ``(B, K, 10)``. The inputs no longer contain where in
   the map the camera is, only how the APR's neighbouring estimates disagree with its estimate at
   t given the measured motion, so a correction learnt on the training recordings carries over
-  to a path the network has not seen (docs/design.md §7).
+  to a path the network has not seen (docs/design.md §1).
 
 Two stacked LSTMs (bidirectional for the relative encoding, whose centre step sees both sides of
 the context) and two dense layers regress the pose of frame t, or with the relative encoding a

@@ -146,7 +146,9 @@ def declare_predict(parser: ToolParser) -> None:
                         help="poses.tum (TUM: timestamp x y z qx qy qz qw) or poses.csv "
                              "(sequence,frame,x,y,z,qw,qx,qy,qz); repeat for both")
     parser.add_argument("--pattern", type=str | None, default=None, help="with --images: which files, e.g. '*.jpg'")
-    parser.add_argument("--fps", type=float, default=30.0, help="with --images: frame rate for TUM timestamps")
+    parser.add_argument("--fps", type=float | None, default=None,
+                        help="with --images: frame rate for TUM timestamps (default: the frame index in seconds, "
+                             "the convention of the report's TUM files)")
     parser.add_argument("--sequence", type=str | None, default=None,
                         help="the CSV's sequence column (default: the folder's or video's name)")
 

@@ -8,10 +8,15 @@ for the stage folders inside it. Ground truth comes from the dataset the runs we
 
 Outputs (in ``--out``):
 
-* ``report.json``: ``{"dataset", "methods": {method: {"overall": {...}, "sequences": {...}}},
-  "improvement_percent"}`` with the median position (m) and orientation (deg) errors;
-  ``improvement_percent`` = (APR-only − ViPR) / APR-only of the overall median position error.
-* ``report.md``: the table, one row per test sequence and one overall.
+* ``report.json``: ``{"dataset", "methods": {method: {"overall": {...}, "sequences": {...},
+  "mean_of_rows": {...}}}, "improvement_percent", "improvement_pooled_percent"}`` with the median
+  position (m) and orientation (deg) errors and the recall at (metres, degrees) thresholds. As the
+  paper computes Table 1: a row per test sequence, the "∅ total" row the mean of the rows' medians
+  (``mean_of_rows``), and ``improvement_percent`` the mean over rows of (APR-only − ViPR) / APR-only
+  of the median position error; ``improvement_pooled_percent`` the same of the median over all
+  test frames pooled (``overall``).
+* ``report.md``: the table, one row per test sequence, the ∅ total row and the pooled row, and
+  the recall of every method.
 * ``trajectories.png`` (the paper's Fig. 4: ground truth, APR and ViPR from above),
   ``rpr_displacements.png`` (Fig. 5: the RPR's displacements per axis against the truth),
   ``error_cdf.png`` (position error CDFs of every method).
@@ -38,20 +43,38 @@ TABLE_METHODS = ("posenet", "apr", "apr_lstm", "vipr")
 
 def summarise(run: MethodRun) -> dict:
     """``{"overall": {...}, "sequences": {...}}`` with the median errors of an absolute-pose run."""
-    keep = ("position_median_m", "orientation_median_deg", "frames")
+    keep = ("position_median_m", "orientation_median_deg", "frames", "recall")
     overall = {key: run.metrics[key] for key in keep if key in run.metrics}
     sequences = {name: {key: values[key] for key in keep if key in values}
                  for name, values in run.metrics.get("sequences", {}).items()}
-    return {"overall": overall, "sequences": sequences}
+    rows = list(sequences.values())
+    mean_of_rows = {key: statistics.fmean(row[key] for row in rows)
+                    for key in ("position_median_m", "orientation_median_deg")} if rows else {}
+    return {"overall": overall, "sequences": sequences, "mean_of_rows": mean_of_rows}
+
+
+def gain(apr: dict | None, vipr: dict | None) -> float | None:
+    """(APR-only − ViPR) / APR-only of the median position error of one row, in %."""
+    if not apr or not vipr or not apr.get("position_median_m"):
+        return None
+    return 100.0 * (apr["position_median_m"] - vipr["position_median_m"]) / apr["position_median_m"]
 
 
 def improvement(methods: dict) -> float | None:
-    """(APR-only − ViPR) / APR-only of the overall median position error, in % (paper Table 1)."""
+    """The paper's total improvement (Table 1): the mean over test sequences of each row's
+    improvement of ViPR over APR-only, in % (7-Scenes: 22.29 % / 7 rows = 3.18 %)."""
     if "apr" not in methods or "vipr" not in methods:
         return None
-    apr = methods["apr"]["overall"]["position_median_m"]
-    vipr = methods["vipr"]["overall"]["position_median_m"]
-    return 100.0 * (apr - vipr) / apr if apr > 0 else None
+    gains = [gain(methods["apr"]["sequences"].get(name), row) for name, row in methods["vipr"]["sequences"].items()]
+    gains = [value for value in gains if value is not None]
+    return statistics.fmean(gains) if gains else pooled_improvement(methods)
+
+
+def pooled_improvement(methods: dict) -> float | None:
+    """The improvement of the median over all test frames pooled, in %."""
+    if "apr" not in methods or "vipr" not in methods:
+        return None
+    return gain(methods["apr"]["overall"], methods["vipr"]["overall"])
 
 
 def ordered(methods: dict) -> list[str]:
@@ -75,18 +98,28 @@ def markdown(report: dict) -> str:
             return "–"
         return f"{values['position_median_m']:.2f} / {values['orientation_median_deg']:.1f}"
 
-    def row(label: str, pick) -> str:
+    def row(label: str, pick, value: float | None = None) -> str:
         cells = [label, *(cell(pick(methods[name])) for name in names)]
         if has_improvement:
-            apr, vipr = pick(methods["apr"]), pick(methods["vipr"])
-            value = (100.0 * (apr["position_median_m"] - vipr["position_median_m"]) / apr["position_median_m"]
-                     if apr and vipr and apr.get("position_median_m") else None)
+            value = gain(pick(methods["apr"]), pick(methods["vipr"])) if value is None else value
             cells.append("–" if value is None else f"{value:+.1f} %")
         return "| " + " | ".join(cells) + " |"
 
     for sequence in sequences:
         lines.append(row(sequence, lambda method, s=sequence: method["sequences"].get(s)))
-    lines.append(row("**overall**", lambda method: method["overall"]))
+    lines.append(row("**∅ total**", lambda method: method.get("mean_of_rows"), report.get("improvement_percent")))
+    lines.append(row("pooled (all test frames)", lambda method: method["overall"]))
+    lines += ["", "∅ total: the mean of the rows' medians, and the mean of the rows' improvements (as the "
+                  "paper's Table 1); pooled: the median over all test frames."]
+    recalls = {name: methods[name]["overall"].get("recall") for name in names if methods[name]["overall"].get("recall")}
+    if recalls:
+        keys = list(next(iter(recalls.values())))
+        lines += ["", "Recall (share of test frames within both thresholds):", "",
+                  "| method | " + " | ".join(key.replace("m_", " m, ").replace("deg", "°") for key in keys) + " |",
+                  "|" + " --- |" * (len(keys) + 1)]
+        for name, recall in recalls.items():
+            lines.append(f"| {METHOD_TITLES.get(name, name)} | "
+                         + " | ".join(f"{100 * recall.get(key, float('nan')):.1f} %" for key in keys) + " |")
     if report.get("relative"):
         lines += ["", "RPR (relative poses of consecutive frames, median over pairs):", ""]
         for method, values in report["relative"].items():
@@ -150,7 +183,8 @@ def build_report(folders: list[str | Path], out: str | Path, *, dataset: dict | 
         methods[run.method] = {**summarise(run), "folder": str(run.folder)}
     dataset = dataset or tested_dataset(runs)
     root = Path(dataset["root"])
-    report = {"dataset": name or root.name, "methods": methods, "improvement_percent": improvement(methods)}
+    report = {"dataset": name or root.name, "methods": methods, "improvement_percent": improvement(methods),
+              "improvement_pooled_percent": pooled_improvement(methods)}
     if relative:
         report["relative"] = relative
     if notes:

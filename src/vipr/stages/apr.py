@@ -44,8 +44,9 @@ class APRModule(AbsolutePoseStage):
         lstm_hidden: hidden units of that LSTM.
         backbone: the image encoder, ``googlenet`` (the paper's) or a lighter torchvision network
             for a CPU (``resnet18``, ``resnet34``, ``mobilenet_v3_small``).
-        pretrained_backbone: local path to torchvision's ImageNet weights of the backbone
-            (``googlenet-*.pth``); None trains from scratch.
+        pretrained_backbone: ``imagenet`` (torchvision's ImageNet weights of the backbone by
+            name, from the torch hub cache under ``TORCH_HOME``, downloaded once), a local path to
+            such a file (``googlenet-*.pth``), or None to train from scratch.
         normalization: ``dataset`` subtracts the training images' per-channel mean and divides by
             their deviation (paper §3); ``image`` standardises each image by its own, which
             cancels a global change of gain or colour temperature between recordings.
@@ -82,6 +83,12 @@ class APRModule(AbsolutePoseStage):
         super().__init__(optimizer, lr_scheduler)
         if frames not in (1, 3):
             raise ConfigError(f"model.frames must be 1 (PoseNet) or 3 (APR), got {frames}")
+        if pretrained_backbone is None and backbone_learning_rate is not None and backbone_learning_rate < learning_rate:
+            # A slower encoder suits ImageNet weights; a random one at that rate barely moves.
+            raise ConfigError(f"model.backbone_learning_rate {backbone_learning_rate:g} is below model.learning_rate "
+                              f"{learning_rate:g} for an encoder trained from scratch (no model.pretrained_backbone): "
+                              "give --model.pretrained_backbone imagenet (or a weights file), or drop "
+                              "backbone_learning_rate")
         self.save_hyperparameters(ignore=NOT_HYPERPARAMETERS)
         self.network = AbsolutePoseNet(frames=frames, head_width=head_width, dropout=dropout, temporal=temporal,
                                        lstm_hidden=lstm_hidden, backbone=backbone,

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from vipr.core.errors import ConfigError
-from vipr.core.weights import read_weights
+from vipr.core.weights import FROM_CHECKPOINT, read_weights
 
 STAGE = "vipr_stage"
 DATA = "vipr_data"
@@ -102,9 +102,9 @@ def load_stage(path: str | Path, module_class: type, *, key: str, map_location: 
     # are stored as their configs, and a loaded stage only runs forward.
     arguments = {name: value for name, value in checkpoint.get("hyper_parameters", {}).items()
                  if not name.startswith("_") and name not in ("optimizer", "lr_scheduler")}
-    if "pretrained_backbone" in arguments:
+    if arguments.get("pretrained_backbone") is not None:
         # The trained weights come from the checkpoint; the ImageNet file may be gone by now.
-        arguments["pretrained_backbone"] = None
+        arguments["pretrained_backbone"] = FROM_CHECKPOINT
     module = module_class(**arguments)
     missing, unexpected = module.load_state_dict(checkpoint["state_dict"], strict=False)
     if missing or unexpected:

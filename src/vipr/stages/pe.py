@@ -14,7 +14,7 @@ Two input encodings (:mod:`vipr.nets.pe`):
 * ``relative``: each context frame's vote for the pose of t relative to the APR's, always a
   correction of the APR's pose at t (a translation and a rotation vector, zero-initialised).
   Without absolute positions in its inputs the network cannot learn corrections tied to places
-  of the training map, which do not carry over to a new path (docs/design.md §7).
+  of the training map, which do not carry over to a new path (docs/design.md §1).
 
 Inputs are scaled per channel with the clean training inputs' statistics (buffers in the
 checkpoint). Output: the pose of frame t; the loss is ``α₃‖p̂−p‖₂ + β₃‖q̂−q/‖q‖‖₂`` with β₃ = 1

@@ -1,0 +1,47 @@
+"""Table 1 as the paper computes it: the ∅ total row and the total improvement are means over rows."""
+
+from __future__ import annotations
+
+import pytest
+
+from vipr.runs.report import improvement, markdown, pooled_improvement
+
+# The paper's Table 1, 7-Scenes: APR-only and ViPR median position errors (m) and each row's
+# improvement (%) as printed; the printed improvements come from unrounded medians.
+SCENES = {"chess": (0.23, 0.22, 1.74), "fire": (0.39, 0.38, 2.56), "heads": (0.22, 0.21, 3.64),
+          "office": (0.36, 0.35, 4.01), "pumpkin": (0.39, 0.37, 5.12), "red kitchen": (0.42, 0.40, 4.76),
+          "stairs": (0.31, 0.31, 0.46)}
+
+
+def methods_from(rows: dict[str, tuple[float, float]]) -> dict:
+    def method(index: int) -> dict:
+        sequences = {name: {"position_median_m": values[index], "orientation_median_deg": 10.0}
+                     for name, values in rows.items()}
+        mean = {key: sum(row[key] for row in sequences.values()) / len(sequences)
+                for key in ("position_median_m", "orientation_median_deg")}
+        # A pooled median need not be any mean of the rows'.
+        return {"sequences": sequences, "mean_of_rows": mean,
+                "overall": {"position_median_m": 0.5 + index, "orientation_median_deg": 9.0}}
+
+    return {"apr": method(0), "vipr": method(1)}
+
+
+def test_the_total_improvement_is_the_mean_of_the_rows_improvements():
+    # ViPR at APR-only × (1 − the printed improvement) reproduces the paper's rows exactly.
+    rows = {name: (1.0, 1.0 - gain / 100.0) for name, (_, _, gain) in SCENES.items()}
+    methods = methods_from(rows)
+    assert improvement(methods) == pytest.approx(22.29 / 7) == pytest.approx(3.18, abs=0.005)
+    assert pooled_improvement(methods) == pytest.approx(100 * (0.5 - 1.5) / 0.5)
+
+
+def test_the_mean_row_is_the_mean_of_the_rows_medians_as_the_paper_prints_it():
+    methods = methods_from({name: (apr, vipr) for name, (apr, vipr, _) in SCENES.items()})
+    assert round(methods["apr"]["mean_of_rows"]["position_median_m"], 2) == 0.33  # paper: ∅ APR-only 0.33
+    assert round(methods["vipr"]["mean_of_rows"]["position_median_m"], 2) == 0.32  # paper: ∅ ViPR 0.32
+    report = {"dataset": "7-Scenes", "methods": methods, "improvement_percent": improvement(methods)}
+    table = markdown(report)
+    total = next(line for line in table.splitlines() if line.startswith("| **∅ total**"))
+    assert "0.33 / 10.0" in total and "0.32 / 10.0" in total
+    assert total.endswith(f"{improvement(methods):+.1f} % |")
+    pooled = next(line for line in table.splitlines() if line.startswith("| pooled"))
+    assert "0.50 / 9.0" in pooled and "1.50 / 9.0" in pooled
