@@ -46,7 +46,7 @@ QUICK_DATA = {"industry2": {"frames": 80, "width": 64, "height": 48},
 QUICK_IMAGES = {"short_side": 32, "crop": None}
 # The RPR and PE train on cached zone features / stage predictions in seconds an epoch (30 RPR
 # epochs: 8 s), the image stages take ~10 s an epoch: the small stages get many more epochs.
-QUICK_EPOCHS = {"apr": 8, "posenet": 8, "apr_lstm": 8, "rpr": 300, "pe": 150, "e2e": 2}
+QUICK_EPOCHS = {"apr": 8, "posenet": 8, "apr_lstm": 8, "rpr": 300, "pe": 60, "e2e": 1}
 QUICK_LOADER = {"stride": 1, "num_workers": 0}
 FULL_IMAGES = {"short_side": 72, "crop": 64}
 FULL_EPOCHS = {"apr": 60, "posenet": 60, "apr_lstm": 60, "rpr": 300, "pe": 150, "e2e": 5}

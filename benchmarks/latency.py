@@ -94,7 +94,11 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     if not args.data.is_dir():
-        parser.error(f"--data {args.data}: no such folder (make it with `vipr synth --preset quickstart --out {args.data}`)")
+        # As the pipeline does: the quickstart frames are generated when they are missing.
+        from vipr.synth import synth
+
+        print(f"generating the quickstart data in {args.data}", flush=True)
+        synth(preset="quickstart", out=str(args.data), progress=False)
     count = args.frames or (40 if args.quick else 150)
     paths = [path for sequence in read_sequences(args.data, "7scenes", "test") for path in sequence.images][:count]
     frames = [decode_bgr(path) for path in paths]

@@ -183,15 +183,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    default_data = Path("data/quickstart")
-    parser.add_argument("--data", type=Path, default=default_data if default_data.is_dir() else None,
-                        help="a dataset (default data/quickstart when it exists) for pipeline_efficiency and "
-                             "the RPR epoch-1 vs epoch-2 cache timing")
+    parser.add_argument("--data", type=Path, default=Path("data/quickstart"),
+                        help="a dataset (default data/quickstart, generated when missing) for pipeline_efficiency "
+                             "and the RPR epoch-1 vs epoch-2 cache timing")
     parser.add_argument("--workers", type=int, default=2, help="DataLoader workers for pipeline_efficiency")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    if not args.data.is_dir():
+        from vipr.synth import synth
+
+        print(f"generating the quickstart data in {args.data}", flush=True)
+        synth(preset="quickstart", out=str(args.data), progress=False)
     repeats = 3 if args.quick else 6
     device = torch.device(args.device)
     results = {"machine": f"{platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "

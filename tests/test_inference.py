@@ -303,3 +303,47 @@ def test_heads_stage_is_the_apr_forward_after_the_encoder(temporal):
         features = EncoderStage(apr)(images.flatten(0, 1)).view(2, 3, -1)
         for got, expected in zip(HeadsStage(apr)(features), apr(images)):
             torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_predict_keeps_every_pose_so_far_and_skips_or_stops_at_a_bad_frame(datamodule, stages, synthetic_root,
+                                                                         tmp_path, monkeypatch, capsys):
+    import shutil
+
+    from vipr.inference import predict as predicting
+    from vipr.orchestration.cli import main
+
+    paths = write_stage_checkpoints(tmp_path / "checkpoints", datamodule, stages)
+    folder = tmp_path / "frames"
+    shutil.copytree(next(synthetic_root.glob("*/seq-01")), folder)
+    bad = sorted(folder.glob("*.color.png"))[10]
+    bad.write_bytes(b"not a png")
+    out = tmp_path / "poses.tum"
+    assert main(["predict", "--pe_checkpoint", str(paths["pe"]), "--images", str(folder), "--out", str(out)]) == 2
+    assert f"{bad}: not a decodable image" in capsys.readouterr().err
+    # The poses before the bad frame were written as they came: complete TUM lines.
+    lines = out.read_text().splitlines()
+    assert lines[0].startswith("#") and [float(line.split()[0]) for line in lines[1:]] == [float(frame) for frame in range(1, 8)]
+    assert all(len(line.split()) == 8 for line in lines[1:])
+
+    assert main(["predict", "--pe_checkpoint", str(paths["pe"]), "--images", str(folder), "--out", str(out),
+                 "--on_bad_frame", "skip"]) == 0
+    assert "skipped frame 10" in capsys.readouterr().err
+    stamps = [float(line.split()[0]) for line in out.read_text().splitlines()[1:]]
+    assert 10.0 not in stamps and stamps[-1] == len(sorted(folder.glob("*.color.png"))) - 3
+
+    # Interrupted by a signal after a few poses: those poses stay, complete.
+    written = []
+
+    def interrupt_after_three(frame, pose, original=predicting.PoseWriters.__call__):
+        def call(self, frame, pose):
+            original(self, frame, pose)
+            written.append(frame.index)
+            if len(written) == 3:
+                raise KeyboardInterrupt
+        return call
+
+    monkeypatch.setattr(predicting.PoseWriters, "__call__", interrupt_after_three(None, None))
+    with pytest.raises(KeyboardInterrupt):
+        predicting.predict(images=str(folder), video=None, pe_checkpoint=str(paths["pe"]), outputs=[str(out)],
+                           on_bad_frame="skip", progress=False)
+    assert len(out.read_text().splitlines()) == 4

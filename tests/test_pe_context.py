@@ -165,3 +165,13 @@ def test_each_frame_is_encoded_once_and_gives_the_windows_poses(synthetic_root, 
         torch.testing.assert_close(predictions.q[row:row + len(q)], q, rtol=1e-4, atol=1e-4)
         row += len(p)
     assert row == windows
+
+
+def test_a_missing_dataset_names_the_preset_that_fits_it(tmp_path):
+    from vipr.core.errors import DataError
+    from datasets import pose_datamodule
+
+    for name, expected in (("industry3", "vipr synth --preset industry3 --out"), ("mine", "presets: quickstart")):
+        datamodule = pose_datamodule(str(tmp_path / "data" / name), num_workers=0)
+        with pytest.raises(DataError, match=expected):
+            datamodule.setup("fit")

@@ -83,6 +83,17 @@ def window_pairs(window: Window) -> list[tuple[Path, Path]]:
     return list(zip(window.images[:-1], window.images[1:]))
 
 
+def missing_data_hint(root: Path) -> str:
+    """What to do about a dataset folder that is not there: the synthetic preset named like it, if any."""
+    from vipr.synth.presets import PRESETS
+
+    preset = root.name
+    if preset in PRESETS:
+        return f"generate it with `vipr synth --preset {preset} --out {root}`, or point --dataset.root at your data"
+    return (f"point --dataset.root at your data, or generate synthetic data with `vipr synth --preset NAME --out "
+            f"{root}` (presets: {', '.join(PRESETS)})")
+
+
 def split_holdout(sequences: list[Sequence], fraction: float, segments: int = 1
                   ) -> tuple[list[Sequence], list[Sequence]]:
     """Hold out ``fraction`` of each training sequence for validation, as ``segments`` spread pieces.
@@ -212,7 +223,7 @@ class PoseDataModule(LightningDataModule):
     # -- reading ---------------------------------------------------------------------------
     def _read(self, split: Literal["train", "test"]) -> list[Sequence]:
         if not self.root.is_dir():
-            raise DataError(f"dataset.root {self.root}: no such folder (generate one with `vipr synth --out {self.root}`)")
+            raise DataError(f"dataset.root {self.root}: no such folder ({missing_data_hint(self.root)})")
         return read_validated(self.root, self.format, split, self.scenes, self.validate, self.cache_dir)
 
     def setup(self, stage: str) -> None:

@@ -9,16 +9,18 @@ two steps ``load_rgb`` is made of; tests/test_inference.py pins that they give `
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
 
 # The same decoding and resizing as training (vipr.data.images.load_rgb is these two steps).
 from vipr.data.images import decode_bgr
-from vipr.core.errors import ConfigError
+from vipr.core.errors import ConfigError, DataError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
@@ -59,12 +61,24 @@ def folder_images(folder: str | Path, pattern: str | None = None) -> list[Path]:
     return paths
 
 
-def folder_frames(folder: str | Path, fps: float | None = None, pattern: str | None = None) -> Iterator[Frame]:
+def folder_frames(folder: str | Path, fps: float | None = None, pattern: str | None = None,
+                  on_bad_frame: Literal["stop", "skip"] = "stop") -> Iterator[Frame]:
     """Frames of an image folder; timestamps ``index / fps`` (image files carry no time), or with
     no ``fps`` the frame index in seconds, as the report's TUM files of a dataset without
-    timestamps (vipr.runs.report), so that evo pairs the two frame by frame."""
+    timestamps (vipr.runs.report), so that evo pairs the two frame by frame.
+
+    An unreadable file is a DataError naming it (``stop``), or with ``skip`` a warning on stderr and
+    the next file (the stream then has a gap; its index is not reused).
+    """
     for index, path in enumerate(folder_images(folder, pattern)):
-        yield Frame(index, float(index) if fps is None else index / fps, path.name, decode_bgr(path))
+        try:
+            bgr = decode_bgr(path)
+        except DataError as error:
+            if on_bad_frame == "stop":
+                raise DataError(f"{error} (frame {index}; --on_bad_frame skip goes on without it)") from None
+            print(f"vipr predict: skipped frame {index}: {error}", file=sys.stderr, flush=True)
+            continue
+        yield Frame(index, float(index) if fps is None else index / fps, path.name, bgr)
 
 
 def video_frames(path: str | Path) -> Iterator[Frame]:

@@ -13,6 +13,7 @@ from jsonargparse import ActionYesNo
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from vipr.core.errors import ConfigError
 from vipr.orchestration import parsing
@@ -149,6 +150,9 @@ def declare_predict(parser: ToolParser) -> None:
     parser.add_argument("--fps", type=float | None, default=None,
                         help="with --images: frame rate for TUM timestamps (default: the frame index in seconds, "
                              "the convention of the report's TUM files)")
+    parser.add_argument("--on_bad_frame", type=Literal["stop", "skip"], default="stop",
+                        help="an unreadable image file: stop with an error naming it (the poses so far are kept), "
+                             "or skip it with a warning")
     parser.add_argument("--sequence", type=str | None, default=None,
                         help="the CSV's sequence column (default: the folder's or video's name)")
 
@@ -161,7 +165,7 @@ def run_predict(options) -> None:
     predict(images=options.images, video=options.video, pe_checkpoint=options.pe_checkpoint,
             apr_checkpoint=options.apr_checkpoint, rpr_checkpoint=options.rpr_checkpoint,
             flow_weights=options.flow_weights, outputs=options.out, pattern=options.pattern, fps=options.fps,
-            sequence=options.sequence, device=options.device)
+            sequence=options.sequence, device=options.device, on_bad_frame=options.on_bad_frame)
 
 
 # -- vipr pipeline, vipr sweep -----------------------------------------------------------------
