@@ -175,3 +175,16 @@ def test_a_missing_dataset_names_the_preset_that_fits_it(tmp_path):
         datamodule = pose_datamodule(str(tmp_path / "data" / name), num_workers=0)
         with pytest.raises(DataError, match=expected):
             datamodule.setup("fit")
+
+
+def test_timestamps_decide_frame_gaps_where_a_stream_has_them(tmp_path):
+    from vipr.data.validation import frame_gaps, timestamp_gaps
+
+    # Nanosecond file names of a 20 Hz recording jitter by a few milliseconds: no gap there.
+    times = torch.tensor([0.0, 0.051, 0.099, 0.152, 0.2, 0.35, 0.401], dtype=torch.float64)
+    paths = [tmp_path / f"{int(1e9 * (100 + t))}.png" for t in times.tolist()]
+    problems = timestamp_gaps(paths, times)
+    assert len(problems) == 1 and problems[0].startswith(f"{paths[5]}: about 2 frame(s) missing")
+    assert frame_gaps(paths)  # the file names alone would flag the jitter
+    backwards = timestamp_gaps(paths[:3], torch.tensor([0.0, 0.05, 0.05], dtype=torch.float64))
+    assert len(backwards) == 1 and "does not follow" in backwards[0]

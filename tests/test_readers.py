@@ -623,3 +623,18 @@ def test_csv_too_few_frames_per_camera(tmp_path):
         lambda: read_industry_csv(tmp_path, "train"),
         str(tmp_path / "run1/poses.csv"), f"{tmp_path.name}/run1/cam1", "3 frames",
     )
+
+
+def test_every_bad_row_of_a_file_is_in_one_error(cambridge, industry):
+    path = cambridge / "dataset_train.txt"
+    rewrite_line(path, 5, "seq1/frame00002.png 1 2 3 1 0 0")
+    rewrite_line(path, 6, "seq1/frame00003.png 1 two 3 1 0 0 0")
+    with pytest.raises(DataError) as error:
+        read_cambridge(cambridge, "train")
+    assert f"{path}:5: expected 8 values" in str(error.value) and f"{path}:6:" in str(error.value)
+    path = industry / "run1/poses.csv"
+    rewrite_line(path, 3, "cam0_00001.png,1,2,inf,1,0,0,0,0.1,cam0")
+    rewrite_line(path, 5, "cam0_00042.png,1,2,3,1,0,0,0,0.1,cam0")
+    with pytest.raises(DataError) as error:
+        read_industry_csv(industry, "train")
+    assert f"{path}:3: expected a finite" in str(error.value) and f"{path}:5: missing image" in str(error.value)

@@ -62,6 +62,30 @@ def read_cambridge(root: str | Path, split: Split, scenes: list[str] | None = No
     return [sequence for scene, folder in folders for sequence in _read_scene(scene, folder, split)]
 
 
+def _parse_row(tokens: list[str], where: str, line_number: int, first_line: dict[str, int],
+               listings: dict[str, set[str]], folder: Path) -> tuple[str, tuple[str, tuple, tuple]]:
+    """One ``ImageFile X Y Z W P Q R`` row: its sequence folder and (frame, centre, camera-to-world q)."""
+    if len(tokens) != 8:
+        raise DataError(f"{where}: expected 8 values {_ROW_FORMAT}, got {len(tokens)}")
+    image = PurePosixPath(tokens[0])
+    if len(image.parts) != 2:
+        raise DataError(f"{where}: expected an image path like 'seq1/frame00001.png', got {tokens[0]!r}")
+    sequence_folder, frame = image.parts
+    if tokens[0] in first_line:
+        raise DataError(f"{where}: image {tokens[0]} is listed a second time (first on line {first_line[tokens[0]]})")
+    first_line[tokens[0]] = line_number
+    if sequence_folder not in listings:
+        listings[sequence_folder] = _list_folder(folder / sequence_folder)
+    if frame not in listings[sequence_folder]:
+        raise DataError(f"{where}: missing image {folder / sequence_folder / frame}")
+    x, y, z, w, p, q, r = (parse_number(token, where, name) for token, name in zip(tokens[1:], "XYZWPQR"))
+    # The file's quaternion rotates world into camera coordinates; its conjugate is the
+    # camera-to-world rotation of our convention (docs/design.md §2). Conjugation keeps w, so the
+    # hemisphere w >= 0 carries over.
+    w, p, q, r = unit_quaternion(w, p, q, r, where)
+    return sequence_folder, (frame, (x, y, z), (w, -p, -q, -r))
+
+
 def _read_scene(scene: str, folder: Path, split: Split) -> list[Sequence]:
     path = folder / SPLIT_FILES[split]
     lines = read_text(path, "split file").splitlines()
@@ -78,36 +102,21 @@ def _read_scene(scene: str, folder: Path, split: Split) -> list[Sequence]:
     rows: dict[str, list[tuple[str, tuple, tuple]]] = {}
     listings: dict[str, set[str]] = {}
     first_line: dict[str, int] = {}
+    # Every row is read, so that one error lists every bad row of the file.
+    problems: list[str] = []
     for line_number, line in enumerate(lines[HEADER_LINES:], start=HEADER_LINES + 1):
         tokens = line.split()
         if not tokens:
             continue
-        where = f"{path}:{line_number}"
-        if len(tokens) != 8:
-            raise DataError(f"{where}: expected 8 values {_ROW_FORMAT}, got {len(tokens)}")
-        image = PurePosixPath(tokens[0])
-        if len(image.parts) != 2:
-            raise DataError(f"{where}: expected an image path like 'seq1/frame00001.png', got {tokens[0]!r}")
-        sequence_folder, frame = image.parts
-        if tokens[0] in first_line:
-            raise DataError(
-                f"{where}: image {tokens[0]} is listed a second time (first on line {first_line[tokens[0]]})"
-            )
-        first_line[tokens[0]] = line_number
-        if sequence_folder not in listings:
-            listings[sequence_folder] = _list_folder(folder / sequence_folder)
-        if frame not in listings[sequence_folder]:
-            raise DataError(f"{where}: missing image {folder / sequence_folder / frame}")
-
-        x, y, z, w, p, q, r = (
-            parse_number(token, where, name) for token, name in zip(tokens[1:], "XYZWPQR")
-        )
-        # The file's quaternion rotates world into camera coordinates; its conjugate is the
-        # camera-to-world rotation of our convention (docs/design.md §2). Conjugation keeps w, so the
-        # hemisphere w >= 0 carries over.
-        w, p, q, r = unit_quaternion(w, p, q, r, where)
-        camera_to_world = (w, -p, -q, -r)
-        rows.setdefault(sequence_folder, []).append((frame, (x, y, z), camera_to_world))
+        try:
+            sequence_folder, row = _parse_row(tokens, f"{path}:{line_number}", line_number, first_line, listings,
+                                              folder)
+        except DataError as error:
+            problems.append(str(error))
+            continue
+        rows.setdefault(sequence_folder, []).append(row)
+    if problems:
+        raise DataError("\n".join(problems))
 
     if not rows:
         raise DataError(

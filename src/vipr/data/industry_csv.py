@@ -199,43 +199,49 @@ def _read_rows(csv_path: Path, reader, file_names: set[str]) -> tuple[list[str],
 
     rows: list[dict] = []
     first_line: dict[str, int] = {}
+    # Every row is read, so that one error lists every bad row of the file.
+    problems: list[str] = []
     for cells in reader:
-        line_number = reader.line_num
         if not any(cell.strip() for cell in cells):
             continue
-        where = f"{csv_path}:{line_number}"
-        if len(cells) != len(columns):
-            raise DataError(f"{where}: expected {len(columns)} values ({','.join(columns)}), got {len(cells)}")
-        cells = [cell.strip() for cell in cells]
-
-        image = cells[index["image"]]
-        if not image:
-            raise DataError(f"{where}: column image is empty, expected an image file name")
-        if image in first_line:
-            raise DataError(
-                f"{where}: image {image} is listed a second time (first on line {first_line[image]})"
-            )
-        first_line[image] = line_number
-        if image not in file_names:
-            raise DataError(f"{where}: missing image {csv_path.parent / IMAGES_FOLDER / image}")
-
-        number = {
-            column: parse_number(cells[index[column]], where, f"column {column}")
-            for column in REQUIRED_COLUMNS[1:] + ("timestamp",)
-            if column in index
-        }
-        camera = cells[index["camera"]] if "camera" in index else DEFAULT_CAMERA
-        if not camera:
-            raise DataError(f"{where}: column camera is empty, expected a camera name")
-        rows.append(
-            {
-                "image": image,
-                "position": (number["x"], number["y"], number["z"]),
-                "quaternion": unit_quaternion(number["qw"], number["qx"], number["qy"], number["qz"], where),
-                "timestamp": number.get("timestamp"),
-                "camera": camera,
-            }
-        )
+        try:
+            rows.append(_parse_row(cells, columns, index, f"{csv_path}:{reader.line_num}", reader.line_num,
+                                   first_line, file_names, csv_path))
+        except DataError as error:
+            problems.append(str(error))
+    if problems:
+        raise DataError("\n".join(problems))
     if not rows:
         raise DataError(f"{csv_path}: no rows after the header")
     return columns, rows
+
+
+def _parse_row(cells: list[str], columns: list[str], index: dict[str, int], where: str, line_number: int,
+               first_line: dict[str, int], file_names: set[str], csv_path: Path) -> dict:
+    """One row of a poses.csv (see :func:`_read_rows`); a DataError naming ``where`` if it is bad."""
+    if len(cells) != len(columns):
+        raise DataError(f"{where}: expected {len(columns)} values ({','.join(columns)}), got {len(cells)}")
+    cells = [cell.strip() for cell in cells]
+    image = cells[index["image"]]
+    if not image:
+        raise DataError(f"{where}: column image is empty, expected an image file name")
+    if image in first_line:
+        raise DataError(f"{where}: image {image} is listed a second time (first on line {first_line[image]})")
+    first_line[image] = line_number
+    if image not in file_names:
+        raise DataError(f"{where}: missing image {csv_path.parent / IMAGES_FOLDER / image}")
+    number = {
+        column: parse_number(cells[index[column]], where, f"column {column}")
+        for column in REQUIRED_COLUMNS[1:] + ("timestamp",)
+        if column in index
+    }
+    camera = cells[index["camera"]] if "camera" in index else DEFAULT_CAMERA
+    if not camera:
+        raise DataError(f"{where}: column camera is empty, expected a camera name")
+    return {
+        "image": image,
+        "position": (number["x"], number["y"], number["z"]),
+        "quaternion": unit_quaternion(number["qw"], number["qx"], number["qy"], number["qz"], where),
+        "timestamp": number.get("timestamp"),
+        "camera": camera,
+    }

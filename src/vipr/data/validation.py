@@ -162,6 +162,34 @@ def frame_gaps(paths: list[Path]) -> list[str]:
     return problems
 
 
+#: A frame interval this many times the stream's median interval means frames are missing.
+GAP_FACTOR = 1.5
+
+
+def timestamp_gaps(paths: list[Path], timestamps: torch.Tensor) -> list[str]:
+    """Missing frames in a camera stream, from its timestamps (seconds, in stream order).
+
+    File names of recorded streams (ROS bags, EuRoC exports: nanosecond timestamps) jitter, so
+    where a stream has timestamps they decide: an interval over :data:`GAP_FACTOR` times the
+    median interval is a gap, a non-increasing timestamp an error.
+    """
+    steps = (timestamps[1:] - timestamps[:-1]).tolist()
+    if not steps:
+        return []
+    positive = sorted(step for step in steps if step > 0)
+    usual = positive[len(positive) // 2] if positive else 0.0
+    problems = []
+    for index, step in enumerate(steps):
+        if step <= 0:
+            problems.append(f"{paths[index + 1]}: timestamp {timestamps[index + 1]:.6f} s does not follow "
+                            f"{timestamps[index]:.6f} s ({paths[index]})")
+        elif usual > 0 and step > GAP_FACTOR * usual:
+            problems.append(f"{paths[index + 1]}: about {round(step / usual) - 1} frame(s) missing before it "
+                            f"({step:.3f} s after the previous frame, the stream's interval is {usual:.3f} s); "
+                            "a window would span the gap")
+    return problems
+
+
 def validate_sequences(sequences: Iterable[Sequence], mode: Mode = "quick",
                        validated: ValidatedImages | None = None) -> list[str]:
     """One ``<file>: <reason>`` line per problem of these camera streams (empty when all is well).
@@ -190,7 +218,10 @@ def validate_sequences(sequences: Iterable[Sequence], mode: Mode = "quick",
         for index in (~(finite & unit)).nonzero().flatten().tolist():
             problems.append(f"{sequence.images[index]}: its pose is not finite or not a unit quaternion "
                             f"(p {sequence.positions[index].tolist()}, q {sequence.quaternions[index].tolist()})")
-        problems += frame_gaps(list(sequence.images))
+        if sequence.timestamps is not None:
+            problems += timestamp_gaps(list(sequence.images), sequence.timestamps.double())
+        else:
+            problems += frame_gaps(list(sequence.images))
     return problems
 
 
