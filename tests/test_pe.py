@@ -239,7 +239,10 @@ def test_predict_and_the_report_stamp_a_frame_alike(pipeline_run, synthetic_root
         return [float(line.split()[0]) for line in path.read_text().splitlines() if not line.startswith("#")]
 
     predicted, truth = stamps(poses), stamps(out / "trajectories" / "warehouse_seq-03_gt.tum")
-    assert predicted and set(predicted) <= set(truth)
-    # Frame n of the folder is frame n of the sequence: the same stamp, the frame index in seconds.
-    first = int(predicted[0])
-    assert predicted == [float(frame) for frame in range(first, first + len(predicted))]
+    # Both stamp frame n with n seconds (the dataset has no timestamps): the report's first test
+    # frame is frame 1 (the centre of the first window), the stream's first pose is frame 1 plus
+    # the PE context's extra latency (K // 2 frames).
+    context = torch.load(out / "pe" / "checkpoints" / "last.ckpt", weights_only=True)["hyper_parameters"]["context"]
+    assert truth[0] == 1.0 and predicted[0] == 1.0 + (context // 2 if context > 3 else 0)
+    assert predicted == [float(frame) for frame in range(int(predicted[0]), int(predicted[0]) + len(predicted))]
+    assert truth == [float(frame) for frame in range(1, 1 + len(truth))]

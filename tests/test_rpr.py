@@ -119,7 +119,7 @@ def test_rpr_learns_motion_from_flow(synthetic_root, tmp_path):
     datamodule = rpr_datamodule(synthetic_root, tmp_path / "cache")
     datamodule.setup("fit")
     batches = list(datamodule.train_dataloader())
-    model = RPRModule(beta=10.0, learning_rate=3e-3)
+    model = RPRModule(beta=1.0, learning_rate=3e-3, hidden=128, fc_hidden=64)  # configs/rpr_quickstart.yaml
     optimizer = model.configure_optimizers()
     for _ in range(15):
         for batch in batches:

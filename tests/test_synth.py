@@ -167,11 +167,14 @@ def test_warping_the_next_frame_reproduces_the_frame():
     intrinsics = preset.rig.intrinsics(96, 72)
     K = intrinsics.matrix()
     for plan in plan_runs(preset, scene.region, SEED):
-        times = plan.trajectory.frame_times(12)[10:12]
+        # Frames 10 and 12: at 3.5 Hz one frame moves the camera too little to tell a warp from none.
+        times = plan.trajectory.frame_times(13)[10:13:2]
         poses = preset.rig.camera_poses(plan.trajectory.rig_poses(times))[0]
         frame = render_frames(scene, intrinsics, poses, antialias=True)
         warped, valid = warp(frame.colour[1], frame.depth[0], K, poses[0], poses[1], depth_t1=frame.depth[1])
-        valid = valid & ~depth_edges(frame.depth[0])
+        # The 90° camera at 96×72: a pixel spans over a degree, so the floor's depth changes by a
+        # few per cent between neighbours; 6 % still singles out the edges of objects.
+        valid = valid & ~depth_edges(frame.depth[0], relative=0.06)
         assert valid.float().mean() > 0.25
         error = (warped - frame.colour[0]).abs().mean(0)[valid]
         unwarped = (frame.colour[1] - frame.colour[0]).abs().mean(0)[valid]
