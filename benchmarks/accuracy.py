@@ -130,19 +130,22 @@ def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerato
     return report
 
 
-def median_position(report: dict, method: str) -> float | None:
-    values = report["methods"].get(method)
-    return None if values is None else values["overall"]["position_median_m"]
-
-
 def gains(report: dict) -> dict[str, float | None]:
-    """The three improvement columns of one run, in % of the reference's median position error."""
-    apr, vipr, ekf = (median_position(report, name) for name in ("apr", "vipr", "fusion_ekf"))
+    """The three improvement columns of one run, in %, as Table 1's total: the mean over test
+    sequences of each row's improvement of the median position error over the reference."""
+    methods = report["methods"]
 
-    def percent(reference, value):
-        return None if reference is None or value is None or reference <= 0 else 100.0 * (reference - value) / reference
+    def mean_gain(reference: str, method: str) -> float | None:
+        if reference not in methods or method not in methods:
+            return None
+        rows = methods[reference]["sequences"]
+        values = [100.0 * (rows[name]["position_median_m"] - row["position_median_m"]) / rows[name]["position_median_m"]
+                  for name, row in methods[method]["sequences"].items()
+                  if name in rows and rows[name]["position_median_m"] > 0]
+        return sum(values) / len(values) if values else None
 
-    return {"vipr_vs_apr": percent(apr, vipr), "ekf_vs_apr": percent(apr, ekf), "vipr_vs_ekf": percent(ekf, vipr)}
+    return {"vipr_vs_apr": mean_gain("apr", "vipr"), "ekf_vs_apr": mean_gain("apr", "fusion_ekf"),
+            "vipr_vs_ekf": mean_gain("fusion_ekf", "vipr")}
 
 
 def seed_summary(runs: dict[int, dict]) -> dict:
@@ -152,7 +155,8 @@ def seed_summary(runs: dict[int, dict]) -> dict:
     methods = ordered({name: None for report in runs.values() for name in report["methods"]})
     summary = {"seeds": sorted(runs), "methods": {}, "gains": {}}
     for name in methods:
-        rows = [report["methods"][name]["overall"] for report in runs.values() if name in report["methods"]]
+        # The ∅ total row of Table 1: the mean of the test sequences' medians.
+        rows = [report["methods"][name]["mean_of_rows"] for report in runs.values() if name in report["methods"]]
         summary["methods"][name] = {key: spread([row[key] for row in rows])
                                     for key in ("position_median_m", "orientation_median_deg")}
     for column in ("vipr_vs_apr", "ekf_vs_apr", "vipr_vs_ekf"):
@@ -169,7 +173,7 @@ def summary_text(summaries: dict[str, dict]) -> str:
     methods = []
     for summary in summaries.values():
         methods += [name for name in summary["methods"] if name not in methods]
-    lines = ["Median position error (m) / orientation error (°), overall test split, mean ± sd over seeds:", "",
+    lines = ["∅ total (mean of the test sequences' median position m / orientation °), mean ± sd over seeds:", "",
              "| preset | seeds | " + " | ".join(METHOD_TITLES.get(name, name) for name in methods) + " |",
              "|" + " --- |" * (len(methods) + 2)]
     for preset, summary in summaries.items():
@@ -181,7 +185,8 @@ def summary_text(summaries: dict[str, dict]) -> str:
                          f"{values['orientation_median_deg']['mean']:.1f} ± {values['orientation_median_deg']['sd']:.1f}")
         lines.append(f"| {preset} | {len(summary['seeds'])} | " + " | ".join(cells) + " |")
     titles = {"vipr_vs_apr": "ViPR vs APR-only", "ekf_vs_apr": "EKF vs APR-only", "vipr_vs_ekf": "ViPR vs EKF"}
-    lines += ["", "Improvement of the median position error (mean ± sd over seeds; seeds with a gain; per seed):", "",
+    lines += ["", "Total improvement (mean of the rows' improvements of the median position error; mean ± sd over "
+                  "seeds; seeds with a gain; per seed):", "",
               "| preset | " + " | ".join(titles.values()) + " |", "|" + " --- |" * (len(titles) + 1)]
     for preset, summary in summaries.items():
         cells = []

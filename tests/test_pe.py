@@ -246,3 +246,16 @@ def test_predict_and_the_report_stamp_a_frame_alike(pipeline_run, synthetic_root
     assert truth[0] == 1.0 and predicted[0] == 1.0 + (context // 2 if context > 3 else 0)
     assert predicted == [float(frame) for frame in range(int(predicted[0]), int(predicted[0]) + len(predicted))]
     assert truth == [float(frame) for frame in range(1, 1 + len(truth))]
+
+
+def test_the_pe_refuses_a_validation_split_other_than_the_aprs(pipeline_run, synthetic_root):
+    """The remedy and the EKF's noise need frames the APR never trained on: the same spread segments."""
+    from vipr.core.errors import ConfigError
+    from vipr.data.settings import DatasetSettings
+
+    _, out = pipeline_run
+    dataset = DatasetSettings(root=str(synthetic_root), holdout_fraction=0.2, holdout_segments=1, num_workers=0)
+    inputs = pe_inputs.StageInputsDataModule(dataset, str(out / "apr" / "checkpoints" / "last.ckpt"),
+                                             str(out / "rpr" / "checkpoints" / "last.ckpt"))
+    with pytest.raises(ConfigError, match="holdout_segments are holdout/0.2/1 .* trained with holdout/0.2/3"):
+        inputs.frames()
