@@ -36,3 +36,46 @@ def test_exported_programs_match_the_eager_stages(datamodule, stages, tmp_path):
             assert len(got) == len(expected)
             for value, reference in zip(got, expected):
                 torch.testing.assert_close(value, reference, rtol=1e-5, atol=1e-5, msg=f"{name}, batch {batch}")
+
+
+def test_onnx_graphs_in_onnx_runtime_match_the_eager_stages(datamodule, stages, tmp_path):
+    """vipr export --format onnx (the optional onnx extra): each graph in ONNX Runtime gives the
+    eager stage's outputs at batch sizes other than the traced one."""
+    import importlib.util
+
+    import pytest
+
+    if any(importlib.util.find_spec(name) is None for name in ("onnx", "onnxscript", "onnxruntime")):
+        pytest.skip('the onnx extra is not installed (pip install "vipr[onnx]")')
+    import onnxruntime
+
+    paths = write_stage_checkpoints(tmp_path / "checkpoints", datamodule, stages)
+    out = tmp_path / "onnx"
+    assert main(["export", "--pe_checkpoint", str(paths["pe"]), "--out", str(out), "--format", "onnx"]) == 0
+    manifest = json.loads((out / MANIFEST).read_text())
+    assert manifest["programs"] == {name: f"{name}.onnx" for name in NAMES}
+    vipr = StreamingViPR.from_checkpoints(paths["pe"])
+    eager = stage_modules(vipr)
+    torch.manual_seed(3)
+    for batch in (1, 3):
+        inputs = example_inputs(vipr, batch)
+        for name in NAMES:
+            session = onnxruntime.InferenceSession(str(out / f"{name}.onnx"), providers=["CPUExecutionProvider"])
+            got = session.run(None, {node.name: value.numpy() for node, value in zip(session.get_inputs(), inputs[name])})
+            with torch.inference_mode():
+                expected = eager[name](*inputs[name])
+            expected = expected if isinstance(expected, tuple) else (expected,)
+            assert len(got) == len(expected)
+            for value, reference in zip(got, expected):
+                torch.testing.assert_close(torch.from_numpy(value), reference, rtol=1e-4, atol=1e-4,
+                                           msg=f"{name}, batch {batch}")
+
+
+def test_onnx_without_the_extra_is_one_clear_error(datamodule, stages, tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    paths = write_stage_checkpoints(tmp_path / "checkpoints", datamodule, stages)
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *args: None if name == "onnxscript" else real(name, *args))
+    assert main(["export", "--pe_checkpoint", str(paths["pe"]), "--out", str(tmp_path / "o"), "--format", "onnx"]) == 2
+    assert 'pip install "vipr[onnx]"' in capsys.readouterr().err

@@ -73,6 +73,38 @@ def export_programs(vipr: StreamingViPR) -> dict[str, torch.export.ExportedProgr
     return programs
 
 
+ONNX_EXTRA = 'ONNX export needs the onnx extra: pip install "vipr[onnx]" (onnx, onnxscript, onnxruntime)'
+
+
+def export_onnx(vipr: StreamingViPR, out: str | Path, checkpoints: dict[str, str] | None = None) -> dict[str, Path]:
+    """Write each stage as ``<name>.onnx`` (dynamic batch dimension) and the manifest into ``out``.
+
+    torch's ONNX exporter (``dynamo=True``) traces the same programs as :func:`export_programs`;
+    ONNX Runtime or TensorRT runs them (tests/test_export.py compares them with the eager stages).
+    """
+    import importlib.util
+
+    from vipr.core.errors import ConfigError
+
+    if any(importlib.util.find_spec(name) is None for name in ("onnx", "onnxscript")):
+        raise ConfigError(ONNX_EXTRA)
+    out = Path(out).expanduser()
+    out.mkdir(parents=True, exist_ok=True)
+    inputs, paths = example_inputs(vipr), {}
+    for name, module in stage_modules(vipr).items():
+        temporary = out / f".partial-{name}.onnx"
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="The tensor attributes .*_flat_weights")
+            torch.onnx.export(module.eval(), inputs[name], str(temporary), dynamo=True, verbose=False,
+                              dynamic_shapes=tuple({0: Dim("batch")} for _ in inputs[name]))
+        paths[name] = out / f"{name}.onnx"
+        atomic_write_bytes(paths[name], temporary.read_bytes())
+        temporary.unlink()
+    atomic_write_json(out / MANIFEST, {**manifest(vipr, checkpoints or {}), "format": "vipr-export-onnx-v1",
+                                       "programs": {name: f"{name}.onnx" for name in NAMES}})
+    return paths
+
+
 def manifest(vipr: StreamingViPR, checkpoints: dict[str, str]) -> dict:
     """What a runtime must do around the graphs, as plain values."""
     settings = vipr.settings.to_dict()

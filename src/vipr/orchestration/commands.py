@@ -121,16 +121,19 @@ def stage_checkpoint_options(parser: ToolParser) -> None:
 
 def declare_export(parser: ToolParser) -> None:
     stage_checkpoint_options(parser)
-    parser.add_argument("--out", type=str, required=True, help="folder for the .pt2 programs and the manifest")
+    parser.add_argument("--out", type=str, required=True, help="folder for the programs and the manifest")
+    parser.add_argument("--format", type=Literal["torch", "onnx"], default="torch",
+                        help='torch: torch.export .pt2 programs; onnx: .onnx graphs for ONNX Runtime or TensorRT '
+                             '(pip install "vipr[onnx]")')
 
 
 def run_export(options) -> None:
-    from vipr.inference.export import MANIFEST, export
+    from vipr.inference.export import MANIFEST, export, export_onnx
     from vipr.inference.streaming import StreamingViPR
 
     vipr = StreamingViPR.from_checkpoints(options.pe_checkpoint, options.apr_checkpoint, options.rpr_checkpoint,
                                           device=options.device)
-    paths = export(vipr, options.out, vipr.checkpoints)
+    paths = (export_onnx if options.format == "onnx" else export)(vipr, options.out, vipr.checkpoints)
     print(f"vipr export: {', '.join(str(path) for path in paths.values())} and {Path(options.out) / MANIFEST}")
 
 
