@@ -8,9 +8,14 @@ model:
   init_args:
     alpha: 1.0
     beta: 1.0
+    # The paper's PE: the pose itself from the absolute inputs of t-1, t, t+1, trained on the
+    # APR's own training predictions (no remedy). configs/pipelines/industry3.yaml trains the
+    # project's PE (residual output, augmented remedy) beside it as `pe_project`.
+    residual: false
 data:
   class_path: vipr.data.stage_inputs.StageInputsDataModule
   init_args:
     apr_checkpoint: runs/industry3/apr/checkpoints/last.ckpt
     rpr_checkpoint: runs/industry3/rpr/checkpoints/last.ckpt
     batch_size: 100
+    remedy: none

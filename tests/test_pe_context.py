@@ -188,3 +188,15 @@ def test_timestamps_decide_frame_gaps_where_a_stream_has_them(tmp_path):
     assert frame_gaps(paths)  # the file names alone would flag the jitter
     backwards = timestamp_gaps(paths[:3], torch.tensor([0.0, 0.05, 0.05], dtype=torch.float64))
     assert len(backwards) == 1 and "does not follow" in backwards[0]
+
+
+def test_the_paper_pipeline_reports_the_papers_pe_as_vipr_and_the_projects_beside_it():
+    import yaml
+    from pathlib import Path
+
+    configs = Path(__file__).parents[1] / "configs"
+    paper = yaml.safe_load((configs / "pe_industry3.yaml").read_text())
+    assert paper["model"]["init_args"]["residual"] is False and paper["data"]["init_args"]["remedy"] == "none"
+    plan = yaml.safe_load((configs / "pipelines" / "industry3.yaml").read_text())
+    assert plan["pe"]["arguments"][-1] == "vipr" and plan["pe_project"]["arguments"][-1] == "vipr_project"
+    assert PEModule(method="vipr_project").method == "vipr_project"

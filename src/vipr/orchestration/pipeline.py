@@ -56,7 +56,8 @@ class Stages:
 
     Attributes:
         apr, rpr: the two stages everything else builds on.
-        pe, pe_no_remedy, e2e: trained from the APR and RPR checkpoints.
+        pe, pe_no_remedy, pe_project, e2e: trained from the APR and RPR checkpoints
+            (``pe_project``: the project's PE beside the paper's in the paper-settings pipelines).
         posenet, apr_lstm: the baselines of Table 1.
         fusion_ekf: the classical EKF fusion of the tested APR and RPR runs.
     """
@@ -65,6 +66,7 @@ class Stages:
     rpr: StagePlan | None = None
     pe: StagePlan | None = None
     pe_no_remedy: StagePlan | None = None
+    pe_project: StagePlan | None = None
     e2e: StagePlan | None = None
     posenet: StagePlan | None = None
     apr_lstm: StagePlan | None = None
@@ -73,13 +75,13 @@ class Stages:
     def planned(self) -> dict[str, StagePlan | None]:
         """The stages to run, in order: APR and RPR, the stages built on them, the baselines
         (``fusion_ekf`` has no plan: None)."""
-        order = ("apr", "rpr", "pe", "pe_no_remedy", "e2e", "fusion_ekf", "posenet", "apr_lstm")
+        order = ("apr", "rpr", "pe", "pe_no_remedy", "pe_project", "e2e", "fusion_ekf", "posenet", "apr_lstm")
         return {name: getattr(self, name) if name != "fusion_ekf" else None for name in order
                 if (self.fusion_ekf if name == "fusion_ekf" else getattr(self, name) is not None)}
 
 
 # Where each stage built on the APR and RPR takes their checkpoints.
-STAGE_INPUTS = {"pe": "data", "pe_no_remedy": "data", "e2e": "model"}
+STAGE_INPUTS = {"pe": "data", "pe_no_remedy": "data", "pe_project": "data", "e2e": "model"}
 BUILT_ON_STAGES = (*STAGE_INPUTS, "fusion_ekf")
 
 

@@ -16,7 +16,7 @@ from vipr.runs.artifacts import MethodRun
 
 METHOD_TITLES = {
     "posenet": "PoseNet", "apr": "APR-only", "apr_lstm": "APR+LSTM", "vipr": "ViPR",
-    "vipr_no_remedy": "ViPR (no remedy)", "e2e": "ViPR E2E", "fusion_ekf": "EKF fusion",
+    "vipr_no_remedy": "ViPR (no remedy)", "vipr_project": "ViPR (residual, remedy)", "e2e": "ViPR E2E", "fusion_ekf": "EKF fusion",
     "fusion_ekf_causal": "EKF (causal)", "fusion_ekf_rts": "EKF + RTS smoother",
 }
 

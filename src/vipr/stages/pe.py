@@ -50,6 +50,9 @@ class PEModule(AbsolutePoseStage):
         residual: with ``absolute`` inputs, regress a correction of the APR's pose at t.
         inputs: ``absolute`` (the paper) or ``relative`` (see the module docstring).
         context: frames of context centred on t, odd (paper: 3); more needs ``relative``.
+        method: the name this run's results carry in metrics.json and the report (default
+            ``vipr``, or ``vipr_no_remedy`` for a PE trained without the remedy); e.g.
+            ``vipr_project`` for the project's PE beside the paper's.
         learning_rate: the optimiser's learning rate.
         optimizer, lr_scheduler: the optimiser class and its other arguments (Adam by default),
             and an optional learning-rate scheduler.
@@ -68,6 +71,7 @@ class PEModule(AbsolutePoseStage):
         residual: bool = True,
         inputs: Literal["absolute", "relative"] = "absolute",
         context: int = 3,
+        method: str | None = None,
         learning_rate: float = 1e-3,
         optimizer: OptimizerCallable = torch.optim.Adam,
         lr_scheduler: LRSchedulerCallable | None = None,
@@ -175,6 +179,8 @@ class PEModule(AbsolutePoseStage):
 
     @property
     def method(self) -> str:
+        if self.hparams.get("method"):
+            return self.hparams.method
         return "vipr_no_remedy" if self._inputs_settings().get("remedy") == "none" else "vipr"
 
     def test_extra(self) -> dict:
