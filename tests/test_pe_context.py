@@ -200,3 +200,22 @@ def test_the_paper_pipeline_reports_the_papers_pe_as_vipr_and_the_projects_besid
     plan = yaml.safe_load((configs / "pipelines" / "industry3.yaml").read_text())
     assert plan["pe"]["arguments"][-1] == "vipr" and plan["pe_project"]["arguments"][-1] == "vipr_project"
     assert PEModule(method="vipr_project").method == "vipr_project"
+
+
+def test_a_data_error_before_training_leaves_no_run_folder(tmp_path, capsys):
+    from pathlib import Path
+
+    from vipr.orchestration.cli import main
+
+    configs = Path(__file__).parents[1] / "configs"
+    run = tmp_path / "runs" / "apr"
+    assert main(["fit", "--config", str(configs / "apr_quickstart.yaml"), "--dataset.root", str(tmp_path / "missing"),
+                 "--trainer.default_root_dir", str(run)]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    assert not run.exists()
+    # A folder that was there before (an earlier run, a resume) is left alone.
+    run.mkdir(parents=True)
+    (run / "notes.txt").write_text("mine")
+    assert main(["fit", "--config", str(configs / "apr_quickstart.yaml"), "--dataset.root", str(tmp_path / "missing"),
+                 "--trainer.default_root_dir", str(run)]) == 2
+    assert (run / "notes.txt").read_text() == "mine"

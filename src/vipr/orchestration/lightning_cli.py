@@ -77,6 +77,8 @@ class ViprCLI(LightningCLI):
     def instantiate_trainer(self, **kwargs):
         trainer_config = self._get(self.config_init, "trainer", default={})
         root = Path(trainer_config.get("default_root_dir") or "runs/default")
+        # Whether this command makes the run folder (see _run_subcommand).
+        self.run_folder, self.run_folder_is_new = root, not root.exists()
         callbacks = [self._get(self.config_init, key) for key in self._parser(self.subcommand).callback_keys]
         if trainer_config.get("logger") in (None, True):
             # CSV and wandb offline (vipr/loggers.py); the images callback logs the run's plots.
@@ -119,6 +121,32 @@ class ViprCLI(LightningCLI):
         if ckpt_path is not None and ckpt_path not in ("last", "best", "hpc"):
             check_checkpoint_stage(ckpt_path, self.config[subcommand].get("model"))
         super()._parse_ckpt_path()
+
+    def _run_subcommand(self, subcommand: str) -> None:
+        try:
+            super()._run_subcommand(subcommand)
+        except ViprError:
+            # A configuration or data error before anything was trained: the run folder this
+            # command made holds only its logs and an empty wandb run, so it goes.
+            self._remove_new_run_folder()
+            raise
+
+    def _remove_new_run_folder(self) -> None:
+        import shutil
+        import sys
+
+        folder = getattr(self, "run_folder", None)
+        if folder is None or not self.run_folder_is_new or not folder.is_dir():
+            return
+        if any((folder / "checkpoints").glob("*.ckpt")):
+            return
+        wandb = sys.modules.get("wandb")
+        if wandb is not None and getattr(wandb, "run", None) is not None:
+            try:
+                wandb.finish()  # its files close before the folder goes
+            except Exception:  # noqa: BLE001 - cleaning up after the error the user sees
+                pass
+        shutil.rmtree(folder, ignore_errors=True)
 
     def _prepare_subcommand_kwargs(self, subcommand: str) -> dict:
         kwargs = super()._prepare_subcommand_kwargs(subcommand)
