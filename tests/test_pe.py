@@ -67,7 +67,7 @@ def test_pipeline_writes_the_report_and_every_stage(pipeline_run):
     assert report["improvement_percent"] == pytest.approx(100 * (apr - vipr) / apr)
     markdown = (out / "report.md").read_text()
     assert "APR-only" in markdown and "ViPR" in markdown and "improvement" in markdown
-    for plot in ("trajectories.png", "rpr_displacements.png", "error_cdf.png"):
+    for plot in ("trajectories.png", "rpr_displacements.png", "error_cdf.png", "error_over_time.png"):
         assert (out / plot).read_bytes()[:4] == b"\x89PNG"
 
 

@@ -45,3 +45,14 @@ def test_the_mean_row_is_the_mean_of_the_rows_medians_as_the_paper_prints_it():
     assert total.endswith(f"{improvement(methods):+.1f} % |")
     pooled = next(line for line in table.splitlines() if line.startswith("| pooled"))
     assert "0.50 / 9.0" in pooled and "1.50 / 9.0" in pooled
+
+
+def test_trajectories_are_drawn_in_the_plane_they_spread_in():
+    import torch
+
+    from vipr.runs.plots import trajectory_plane
+
+    floor = torch.tensor([[0.0, 0.0, 1.7], [5.0, 1.0, 1.7], [9.0, 4.0, 1.71]])
+    assert trajectory_plane(floor) == (0, 1)
+    wall = torch.tensor([[0.1, 0.0, 0.0], [0.12, 2.0, 1.0], [0.09, 3.0, -1.0]])  # a 7-Scenes-like frame
+    assert trajectory_plane(wall) == (1, 2)

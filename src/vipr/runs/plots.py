@@ -1,4 +1,5 @@
-"""The report's figures: trajectories (the paper's Fig. 4), RPR displacements (Fig. 5), error CDFs.
+"""The report's figures: trajectories (the paper's Fig. 4), RPR displacements (Fig. 5), error CDFs
+and the position error over time (where the temporal benefit of ViPR and the EKF shows).
 
 Plots are written atomically as PNG (matplotlib's Agg backend, no display needed).
 """
@@ -11,7 +12,7 @@ from pathlib import Path
 import torch
 
 from vipr.core.files import atomic_write_bytes
-from vipr.core.geometry import position_error, relative_pose
+from vipr.core.geometry import orientation_error_deg, position_error, relative_pose
 from vipr.runs.artifacts import MethodRun
 
 METHOD_TITLES = {
@@ -41,22 +42,31 @@ def stacked(rows: dict[int, torch.Tensor], frames: list[int]) -> torch.Tensor:
     return torch.stack([rows[frame] for frame in frames])
 
 
+def trajectory_plane(positions: torch.Tensor) -> tuple[int, int]:
+    """The two world axes along which a trajectory spreads most, in axis order (x–y for a floor-aligned
+    warehouse; 7-Scenes' world frame is not floor-aligned)."""
+    spread = positions.double().std(dim=0)
+    first, second = sorted(torch.topk(spread, 2).indices.tolist())
+    return first, second
+
+
 def plot_trajectories(absolute: dict[str, MethodRun], truth: dict, sequences: list[str], path: Path) -> Path:
-    """Ground truth, APR, ViPR and E2E trajectories from above (the paper's Fig. 4)."""
+    """Ground truth, APR, ViPR and E2E trajectories in the plane of the trajectory (the paper's Fig. 4)."""
     plt = _pyplot()
     figure, axes = plt.subplots(1, len(sequences), figsize=(5.5 * len(sequences), 4.5), squeeze=False)
     for axis, sequence in zip(axes[0], sequences):
         positions = truth[sequence][0]
-        axis.plot(positions[:, 0], positions[:, 1], "k-", linewidth=2, label="ground truth")
+        a, b = trajectory_plane(positions)
+        axis.plot(positions[:, a], positions[:, b], "k-", linewidth=2, label="ground truth")
         for method, style in (("apr", "C0."), ("vipr", "C3-"), ("e2e", "C2--")):
             if method in absolute and sequence in absolute[method].predictions:
                 rows = absolute[method].predictions[sequence]
                 predicted = stacked(rows, sorted(rows))
-                axis.plot(predicted[:, 0], predicted[:, 1], style, markersize=3, linewidth=1,
+                axis.plot(predicted[:, a], predicted[:, b], style, markersize=3, linewidth=1,
                           label=METHOD_TITLES.get(method, method))
         axis.set_title(sequence)
-        axis.set_xlabel("x (m)")
-        axis.set_ylabel("y (m)")
+        axis.set_xlabel(f"{'xyz'[a]} (m)")
+        axis.set_ylabel(f"{'xyz'[b]} (m)")
         axis.set_aspect("equal", adjustable="datalim")
         axis.legend(fontsize=8)
     _save(figure, path)
@@ -64,20 +74,49 @@ def plot_trajectories(absolute: dict[str, MethodRun], truth: dict, sequences: li
     return path
 
 
+def frame_errors(rows: dict[int, torch.Tensor], truth: tuple) -> tuple[list[int], torch.Tensor, torch.Tensor]:
+    """Frames, position errors (m) and orientation errors (°) of one method on one sequence."""
+    frames = sorted(rows)
+    predicted = stacked(rows, frames)
+    positions, quaternions = truth[0][frames].double(), truth[1][frames].double()
+    return frames, position_error(predicted[:, :3], positions), orientation_error_deg(predicted[:, 3:7], quaternions)
+
+
 def plot_error_cdf(absolute: dict[str, MethodRun], truth: dict, path: Path) -> Path:
-    """The position error CDF of every absolute-pose method."""
+    """The position and orientation error CDFs of every absolute-pose method, side by side."""
     plt = _pyplot()
-    figure, axis = plt.subplots(figsize=(6, 4.5))
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for method, run in absolute.items():
-        errors = [position_error(stacked(rows, sorted(rows))[:, :3], truth[sequence][0][sorted(rows)].double())
-                  for sequence, rows in run.predictions.items() if sequence in truth]
-        if errors:
-            values = torch.sort(torch.cat(errors)).values
+        errors = [frame_errors(rows, truth[sequence]) for sequence, rows in run.predictions.items() if sequence in truth]
+        if not errors:
+            continue
+        for axis, values in zip(axes, (torch.cat([e[1] for e in errors]), torch.cat([e[2] for e in errors]))):
+            values = torch.sort(values).values
             axis.plot(values, torch.linspace(0, 1, len(values)), label=METHOD_TITLES.get(method, method))
-    axis.set_xlabel("position error (m)")
-    axis.set_ylabel("fraction of frames")
-    axis.grid(True, alpha=0.3)
-    axis.legend()
+    for axis, label in zip(axes, ("position error (m)", "orientation error (°)")):
+        axis.set_xlabel(label)
+        axis.set_ylabel("fraction of frames")
+        axis.grid(True, alpha=0.3)
+    axes[0].legend()
+    _save(figure, path)
+    plt.close(figure)
+    return path
+
+
+def plot_error_over_time(absolute: dict[str, MethodRun], truth: dict, sequences: list[str], path: Path) -> Path:
+    """Position error per frame of APR-only, ViPR and the EKF along each test sequence."""
+    plt = _pyplot()
+    figure, axes = plt.subplots(len(sequences), 1, figsize=(9, 2.8 * len(sequences)), squeeze=False)
+    for axis, sequence in zip(axes[:, 0], sequences):
+        for method, style in (("apr", "C0-"), ("vipr", "C3-"), ("fusion_ekf", "C2-")):
+            if method in absolute and sequence in absolute[method].predictions:
+                frames, errors, _ = frame_errors(absolute[method].predictions[sequence], truth[sequence])
+                axis.plot(frames, errors, style, linewidth=1, label=METHOD_TITLES.get(method, method))
+        axis.set_title(sequence, fontsize=9)
+        axis.set_ylabel("position error (m)")
+        axis.grid(True, alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    axes[-1, 0].set_xlabel("frame")
     _save(figure, path)
     plt.close(figure)
     return path
@@ -106,13 +145,14 @@ def plot_rpr_displacements(run: MethodRun, truth: dict, name: str, path: Path) -
 
 
 def plot(runs: list[MethodRun], truth: dict, folder: Path) -> list[Path]:
-    """trajectories.png (Fig. 4), error_cdf.png and rpr_displacements.png (Fig. 5) in ``folder``."""
+    """trajectories.png (Fig. 4), error_cdf.png, error_over_time.png and rpr_displacements.png (Fig. 5) in ``folder``."""
     written = []
     absolute = {run.method: run for run in runs if not run.relative and run.predictions}
     sequences = sorted({name for run in absolute.values() for name in run.predictions if name in truth})
     if sequences:
         written.append(plot_trajectories(absolute, truth, sequences, folder / "trajectories.png"))
         written.append(plot_error_cdf(absolute, truth, folder / "error_cdf.png"))
+        written.append(plot_error_over_time(absolute, truth, sequences, folder / "error_over_time.png"))
     relative = [run for run in runs if run.relative and run.predictions]
     if relative:
         names = sorted(name for name in relative[0].predictions if name in truth)
