@@ -98,6 +98,7 @@ def test_offline_is_one_clear_error_naming_the_file_and_where_to_put_it(tmp_path
     message = str(error.value)
     assert time.monotonic() - started < 30
     assert "resnet18-f37072fd.pth is not in the torch hub cache" in message
-    assert "https://download.pytorch.org/models/resnet18-f37072fd.pth" in message
+    # Where torchvision publishes the file (its weight enum's URL; never requested: the proxy is closed).
+    assert torchvision.models.ResNet18_Weights.IMAGENET1K_V1.url in message
     assert str(tmp_path / "empty" / "hub" / "checkpoints" / "resnet18-f37072fd.pth") in message
     assert "\n" not in message

@@ -223,6 +223,17 @@ def gather_context(predictions: WindowPredictions, rows: torch.Tensor) -> dict[s
             "dq": predictions.dq[index, 1], "valid": valid.float()}
 
 
+def pe_inputs(predictions: WindowPredictions, rows, context_table: torch.Tensor | None) -> dict[str, torch.Tensor]:
+    """The PE's inputs of the windows ``rows`` (an index or a tensor of them): with no
+    ``context_table`` the windows' own three frames, else the context gathered through the table
+    (:func:`context_rows`)."""
+    if context_table is not None:
+        return gather_context(predictions, context_table[rows])
+    p = predictions.p[rows]
+    return {"p": p, "q": predictions.q[rows], "dp": predictions.dp[rows], "dq": predictions.dq[rows],
+            "valid": torch.ones(p.shape[:-1])}
+
+
 class WindowPredictionsDataset(Dataset):
     """The windows of a split with their predictions: the clean view, or the training epoch's view.
 
@@ -243,11 +254,7 @@ class WindowPredictionsDataset(Dataset):
         number = self.view_of()
         view = self.views[number]
         row = view.row(window.sequence.name, window.start)
-        if self.rows is None:
-            inputs = {"p": view.p[row], "q": view.q[row], "dp": view.dp[row], "dq": view.dq[row],
-                      "valid": torch.ones(3)}
-        else:
-            inputs = gather_context(view, self.rows[number][row])
+        inputs = pe_inputs(view, row, None if self.rows is None else self.rows[number])
         return {**inputs, "positions": window.positions.float(), "quaternions": window.quaternions.float(),
                 "sequence": window.sequence.name, "start": window.start}
 
@@ -402,10 +409,8 @@ class StageInputsDataModule(LightningDataModule):
     def training_contexts(self) -> dict[str, torch.Tensor]:
         """The clean training windows' PE inputs, stacked as in a batch (the PE standardises with them)."""
         predictions = self.training_predictions()
-        if self.context == 3:
-            return {"p": predictions.p, "q": predictions.q, "dp": predictions.dp, "dq": predictions.dq,
-                    "valid": torch.ones(len(predictions), 3)}
-        return gather_context(predictions, context_rows(predictions, self.context))
+        table = context_rows(predictions, self.context) if self.context != 3 else None
+        return pe_inputs(predictions, slice(None), table)
 
     def paired(self, split: str) -> tuple[WindowPredictions, list[Window]]:
         """The clean predictions of ``split`` and each row's window (its truth)."""

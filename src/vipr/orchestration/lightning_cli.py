@@ -19,7 +19,9 @@ This module imports Lightning; :mod:`vipr.orchestration.cli` imports it only for
 
 from __future__ import annotations
 
+import shutil
 import signal
+import sys
 from pathlib import Path
 
 from jsonargparse import set_parsing_settings
@@ -132,9 +134,6 @@ class ViprCLI(LightningCLI):
             raise
 
     def _remove_new_run_folder(self) -> None:
-        import shutil
-        import sys
-
         folder = getattr(self, "run_folder", None)
         if folder is None or not self.run_folder_is_new or not folder.is_dir():
             return
