@@ -98,10 +98,12 @@ def pe_step(model, optimizer, batch: dict):
     return step
 
 
-def apr_pipeline(root: Path, device: str, batches: int, num_workers: int, frame_cache: bool = True) -> dict:
+def apr_pipeline(root: Path, device: str, batches: int, num_workers: int, frame_cache: bool = True,
+                 rounds: int = 3) -> dict:
     """APR training steps through the real PoseDataModule loader against the same steps on the same
-    final (augmented) tensors held in memory; 72-pixel frames, 64² crops, batch 16. Keys end in
-    ``_no_frame_cache`` without the frame cache."""
+    final (augmented) tensors held in memory, in ``rounds`` rounds of ``batches`` batches (within
+    one epoch); 72-pixel frames, 64² crops, batch 16. Keys end in ``_no_frame_cache`` without the
+    frame cache."""
     import tempfile
 
     from vipr.data.datamodule import PoseDataModule
@@ -116,7 +118,9 @@ def apr_pipeline(root: Path, device: str, batches: int, num_workers: int, frame_
         setup_seconds = time.perf_counter() - start
         model = APRModule().to(device).train()
         optimizer = model.configure_optimizers()
-        held, waits, augments, steps = [], [], [], []
+        waits, augments, steps = [], [], []
+        real = memory = 0.0
+        samples = 0
         loader = iter(datamodule.train_dataloader())
         # Worker start-up is paid once per run (persistent workers), not per batch; so is a fresh
         # model's first step (allocations, the optimiser's state), which the in-memory loop below
@@ -124,47 +128,54 @@ def apr_pipeline(root: Path, device: str, batches: int, num_workers: int, frame_
         first = {key: value.to(device) if torch.is_tensor(value) else value for key, value in next(loader).items()}
         first["images"] = datamodule.augmentation(first["images"], train=True)
         apr_step(model, optimizer, first)()
-        synchronize(device)
-        start = time.perf_counter()
-        for _ in range(batches):
-            tick = time.perf_counter()
-            batch = next(loader)
-            batch = {key: value.to(device) if torch.is_tensor(value) else value for key, value in batch.items()}
-            tock = time.perf_counter()
-            # What PoseDataModule.on_after_batch_transfer does during training.
-            batch["images"] = datamodule.augmentation(batch["images"], train=True)
+        # Rounds of `batches` loader steps, each followed by the same steps on its batches in
+        # memory: a drift of the machine's speed during the run (other load, clocks) then falls on
+        # both sides alike instead of on whichever loop ran second.
+        for _ in range(rounds):
+            held = []
             synchronize(device)
-            augmented = time.perf_counter()
-            apr_step(model, optimizer, batch)()
+            start = time.perf_counter()
+            for _ in range(batches):
+                tick = time.perf_counter()
+                batch = next(loader)
+                batch = {key: value.to(device) if torch.is_tensor(value) else value for key, value in batch.items()}
+                tock = time.perf_counter()
+                # What PoseDataModule.on_after_batch_transfer does during training.
+                batch["images"] = datamodule.augmentation(batch["images"], train=True)
+                synchronize(device)
+                augmented = time.perf_counter()
+                apr_step(model, optimizer, batch)()
+                synchronize(device)
+                waits.append(tock - tick)
+                augments.append(augmented - tock)
+                steps.append(time.perf_counter() - augmented)
+                held.append(batch)
+            real += time.perf_counter() - start
+            samples += sum(len(batch["sequence"]) for batch in held)
             synchronize(device)
-            waits.append(tock - tick)
-            augments.append(augmented - tock)
-            steps.append(time.perf_counter() - augmented)
-            held.append(batch)
-        real = time.perf_counter() - start
-        samples = sum(len(batch["sequence"]) for batch in held)
-        synchronize(device)
-        start = time.perf_counter()
-        for batch in held:
-            apr_step(model, optimizer, batch)()
-        synchronize(device)
-        memory = time.perf_counter() - start
+            start = time.perf_counter()
+            for batch in held:
+                apr_step(model, optimizer, batch)()
+            synchronize(device)
+            memory += time.perf_counter() - start
         del loader  # its workers end here, not at interpreter exit
+    total = rounds * batches
     result = {
         "apr_loader_samples_per_s": samples / real,
         "apr_memory_samples_per_s": samples / memory,
         "pipeline_efficiency": memory / real,
-        "pipeline_loader_wait_s_per_batch": sum(waits) / batches,
-        "pipeline_augmentation_s_per_batch": sum(augments) / batches,
-        "pipeline_step_s_per_batch": sum(steps) / batches,
-        "pipeline_memory_step_s_per_batch": memory / batches,
+        "pipeline_loader_wait_s_per_batch": sum(waits) / total,
+        "pipeline_augmentation_s_per_batch": sum(augments) / total,
+        "pipeline_step_s_per_batch": sum(steps) / total,
+        "pipeline_memory_step_s_per_batch": memory / total,
         "pipeline_setup_s": setup_seconds,
-        "pipeline_batches": batches,
+        "pipeline_batches": total,
+        "pipeline_rounds": rounds,
         "pipeline_workers": num_workers,
     }
     label = "frame cache" if frame_cache else "no frame cache: decoding every epoch"
     print(f"APR through the PoseDataModule over {root} ({label}; crop 64², batch 16, {num_workers} workers, "
-          f"{batches} batches): setup {setup_seconds:.2f} s, {result['apr_loader_samples_per_s']:.1f} samples/s vs "
+          f"{rounds} rounds of {batches} batches): setup {setup_seconds:.2f} s, {result['apr_loader_samples_per_s']:.1f} samples/s vs "
           f"{result['apr_memory_samples_per_s']:.1f} in memory, pipeline_efficiency {result['pipeline_efficiency']:.2f}"
           f"{' (goal ≥ 0.9)' if frame_cache else ''} (per batch: waiting for the loader "
           f"{1000 * result['pipeline_loader_wait_s_per_batch']:.0f} ms, augmentation "
@@ -270,9 +281,10 @@ def main() -> None:
     print(f"PE train from cached predictions (3 × 14 per sample), batch {batch_size}: {batch_size / seconds:.0f} samples/s")
 
     if args.data is not None:
-        batches = 6 if args.quick else 16
-        results.update(apr_pipeline(args.data, args.device, batches, args.workers, frame_cache=False))
-        results.update(apr_pipeline(args.data, args.device, batches, args.workers))
+        # Within one epoch of the quickstart data (74 batches of 16), the first one untimed.
+        rounds, batches = (3, 6) if args.quick else (4, 12)
+        results.update(apr_pipeline(args.data, args.device, batches, args.workers, frame_cache=False, rounds=rounds))
+        results.update(apr_pipeline(args.data, args.device, batches, args.workers, rounds=rounds))
         results.update(rpr_cache_epochs(args.data))
 
     name = "throughput_cuda" if device.type == "cuda" else "throughput"

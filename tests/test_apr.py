@@ -1,14 +1,16 @@
 """APR stage: network, pretrained loading, on-device augmentation, DataModule, fit and test."""
 
 import json
+import math
 
+import kornia
 import pytest
 import torch
 from datasets import known_poses, write_seven_scenes, pose_datamodule
 from torchvision.models import googlenet
 
 from vipr.orchestration.cli import main
-from vipr.data.augmentation import WindowAugmentation
+from vipr.data.augmentation import RandomHueRotation, WindowAugmentation
 from vipr.data.datamodule import split_holdout
 from vipr.core.errors import ConfigError
 from vipr.stages.apr import APRModule
@@ -90,6 +92,29 @@ def test_augmentation_same_on_frames_different_across_samples():
     # The centre crop of a 48×64 image to 32×32 keeps rows 8-39 and columns 16-47.
     expected = (images * 255).to(torch.uint8)[:, :, :, 8:40, 16:48].float() / 255
     torch.testing.assert_close(evaluation, expected)
+
+
+def test_hue_rotation_shifts_the_hsv_hue_by_the_drawn_angle():
+    torch.manual_seed(0)
+    # Colours away from the cube's faces, so that no channel is clipped by a 7° rotation.
+    images = torch.rand(64, 3, 8, 8) * 0.6 + 0.2
+    augmentation = RandomHueRotation((-0.02, 0.02))
+    out = augmentation(images)
+    turns = augmentation._params["hue_factor"]
+    assert turns.abs().max() <= 0.02 and turns.std() > 0.005  # kornia's sampling, one angle per image
+    hue_in, hue_out = kornia.color.rgb_to_hsv(images)[:, 0], kornia.color.rgb_to_hsv(out)[:, 0]
+    shift = torch.remainder(hue_out - hue_in + math.pi, 2 * math.pi) - math.pi
+    error_deg = torch.rad2deg(shift - 2 * math.pi * turns[:, None, None]).abs()
+    # HSV's hue is a hexagonal angle, the rotation a circular one: equal on average, a degree or so apart at most.
+    assert error_deg.median() < 0.3 and error_deg.max() < 2.0
+    torch.testing.assert_close(out.mean(1), images.mean(1))  # the rotation keeps the mean of R, G and B
+    grey = torch.full((2, 3, 4, 4), 0.4)
+    torch.testing.assert_close(RandomHueRotation((0.1, 0.1))(grey), grey)
+    # A positive shift turns red towards green (HSV's direction); a third of a turn maps red onto green.
+    red = torch.zeros(1, 3, 1, 1)
+    red[0, 0] = 1.0
+    torch.testing.assert_close(RandomHueRotation((1 / 3, 1 / 3))(red).flatten(), torch.tensor([0.0, 1.0, 0.0]),
+                               atol=1e-6, rtol=0)
 
 
 def test_datamodule_batches_and_statistics(tiny_scenes):

@@ -3,7 +3,8 @@
 Training: the evaluation's centre crop (or the whole frame), jittered by a small random shift and
 zoom (PoseNet's random crops), colour jitter and, with ``lighting``, what a recording under other
 light looks like: another colour temperature (kornia's Planckian jitter), a lighting gradient
-across the image and more sensor noise. The random parameters are the same for all frames of one
+across the image and more sensor noise. The hue shift is a rotation of each pixel's colour about
+the grey axis of RGB space (:class:`RandomHueRotation`), one 3×3 matrix per sample. The random parameters are the same for all frames of one
 sample (so the frames of a window stay consistent, as camera images of one moment would) and
 differ across samples. Evaluation: the centre crop.
 
@@ -16,9 +17,34 @@ the position). On the quickstart data that left the APR near the mean position (
 
 from __future__ import annotations
 
+import math
+
 import kornia.augmentation as K
 import torch
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from torch import nn
+
+
+class RandomHueRotation(K.RandomHue):
+    """Shift the hue of ``(B, 3, H, W)`` RGB in [0, 1] by a random angle: kornia's RandomHue
+    (its range in turns of the hue circle, its sampling and ``p``), applied as a rotation about
+    the grey axis (1, 1, 1)/√3 instead of through HSV.
+
+    HSV's hue is the angle of a colour around that axis, so a rotation by θ shifts it by about θ
+    (exactly for θ = ±120°), keeps greys grey and keeps the mean of R, G and B; saturated colours
+    rotated out of the RGB cube are clipped, where HSV keeps their largest and smallest channel.
+    Why not HSV: its conversions are tens of elementwise passes over the image, the costliest
+    step of the training augmentation on a CPU (benchmarks/README.md, "Data loading"); this is
+    one 3×3 matrix per image. The sign follows HSV: a positive shift turns red towards green.
+    """
+
+    def apply_transform(self, input: torch.Tensor, params: dict, flags: dict,
+                        transform: torch.Tensor | None = None) -> torch.Tensor:
+        angle = params["hue_factor"].to(input.device, input.dtype) * (2.0 * math.pi)
+        axis = torch.full((3,), 1.0 / math.sqrt(3.0), device=input.device, dtype=input.dtype)
+        rotation = axis_angle_to_rotation_matrix(angle[:, None] * axis)  # (B, 3, 3)
+        rotated = torch.einsum("bij,bjhw->bihw", rotation, input.clamp(0.0, 1.0))
+        return rotated.clamp_(0.0, 1.0)
 
 
 class WindowAugmentation(nn.Module):
@@ -29,7 +55,10 @@ class WindowAugmentation(nn.Module):
         scale: range of the random zoom applied before the centre crop (training); 1 keeps the
             evaluation crop's field of view, 1.1 narrows it by 10 %.
         shift: largest random shift of the crop, as a fraction of the image size (training).
-        brightness, contrast, saturation, hue: colour jitter strengths (training); 0 disables.
+        brightness, contrast, saturation: colour jitter strengths (training, kornia's
+            ColorJitter); 0 disables.
+        hue: largest hue shift in turns of the hue circle (training, :class:`RandomHueRotation`,
+            after the colour jitter); 0 disables.
         lighting: also jitter colour temperature (Planckian, p 0.7), add a linear lighting
             gradient (gain up to 0.3, p 0.5) and Gaussian noise (σ 0.02, p 0.5) in training.
     """
@@ -55,8 +84,10 @@ class WindowAugmentation(nn.Module):
                                         padding_mode="border"))
         if crop is not None:
             steps.append(K.CenterCrop((crop, crop)))
-        if max(brightness, contrast, saturation, hue) > 0:
-            steps.append(K.ColorJitter(brightness, contrast, saturation, hue, p=1.0))
+        if max(brightness, contrast, saturation) > 0:
+            steps.append(K.ColorJitter(brightness, contrast, saturation, 0.0, p=1.0))
+        if hue > 0:
+            steps.append(RandomHueRotation((-hue, hue), p=1.0))
         if lighting:
             steps += [K.RandomPlanckianJitter(mode="blackbody", p=0.7), K.RandomLinearIllumination(gain=(0.01, 0.3), p=0.5),
                       K.RandomGaussianNoise(std=0.02, p=0.5)]
