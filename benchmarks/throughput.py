@@ -9,13 +9,16 @@ on cached stage predictions (p, q, Δp, Δq of 3 frames, built in memory).
 With ``--data`` (default data/quickstart when it exists):
 
 * ``pipeline_efficiency``: APR training samples/s through the real PoseDataModule loader
-  (workers copy decoded frames out of the frame cache, augmentation on the device) ÷ samples/s of
-  the same steps on the same final tensors held in memory (goal ≥ 0.9), with where the rest of
-  the time went; both loops follow one untimed warm-up step of the model. The frame cache is
-  filled in the DataModule's set-up, before the first epoch (``pipeline_setup_s``, not in the
-  timed loop), so the figure holds for every epoch of a run. ``pipeline_efficiency_no_frame_cache``
-  is the same measurement with ``frame_cache: false`` (workers decode and resize every frame every
-  epoch: what ``pipeline_efficiency`` measured before the frame cache, then without the warm-up);
+  (frames copied out of the frame cache, by the loader's workers or, with the default
+  ``cached_workers: auto`` on a CPU, in the training process; augmentation on the device) ÷
+  samples/s of the same steps on the same final tensors held in memory (goal ≥ 0.9), in
+  alternating rounds, with where the rest of the time went; both loops follow one untimed
+  warm-up step of the model. The frame cache is filled in the DataModule's set-up, before the
+  first epoch (``pipeline_setup_s``, not in the timed loop), so the figure holds for every epoch
+  of a run. ``pipeline_efficiency_no_frame_cache`` is the same measurement with ``frame_cache:
+  false`` (workers decode and resize every frame every epoch: what ``pipeline_efficiency``
+  measured before the frame cache), ``pipeline_efficiency_cached_workers`` with the frame cache
+  read by ``--workers`` worker processes (``cached_workers`` set to that number);
 * ``cache_speedup``: the RPR loader's epoch 1 (DIS flow, cache filled) ÷ epoch 2 (cache only),
   one loader with persistent workers, as a run's first two epochs (goal ≥ 20);
   ``rpr_later_run_epoch_s``: an epoch of a new DataModule on the filled cache (a later run or
@@ -99,11 +102,11 @@ def pe_step(model, optimizer, batch: dict):
 
 
 def apr_pipeline(root: Path, device: str, batches: int, num_workers: int, frame_cache: bool = True,
-                 rounds: int = 3) -> dict:
+                 rounds: int = 3, cached_workers: int | str = "auto") -> dict:
     """APR training steps through the real PoseDataModule loader against the same steps on the same
     final (augmented) tensors held in memory, in ``rounds`` rounds of ``batches`` batches (within
     one epoch); 72-pixel frames, 64² crops, batch 16. Keys end in ``_no_frame_cache`` without the
-    frame cache."""
+    frame cache, in ``_cached_workers`` with ``cached_workers`` set to a number."""
     import tempfile
 
     from vipr.data.datamodule import PoseDataModule
@@ -111,7 +114,7 @@ def apr_pipeline(root: Path, device: str, batches: int, num_workers: int, frame_
 
     with tempfile.TemporaryDirectory() as cache_dir:
         dataset = DatasetSettings(root=str(root), short_side=72, crop=64, num_workers=num_workers, cache_dir=cache_dir,
-                                  frame_cache=frame_cache)
+                                  frame_cache=frame_cache, cached_workers=cached_workers)
         datamodule = PoseDataModule(dataset, batch_size=16, image_frames=[0, 1, 2])
         start = time.perf_counter()
         datamodule.setup("fit")  # with the frame cache: every training frame decoded into it here
@@ -121,7 +124,9 @@ def apr_pipeline(root: Path, device: str, batches: int, num_workers: int, frame_
         waits, augments, steps = [], [], []
         real = memory = 0.0
         samples = 0
-        loader = iter(datamodule.train_dataloader())
+        loader = datamodule.train_dataloader()
+        workers = loader.num_workers
+        loader = iter(loader)
         # Worker start-up is paid once per run (persistent workers), not per batch; so is a fresh
         # model's first step (allocations, the optimiser's state), which the in-memory loop below
         # would not pay: one untimed step on the first batch.
@@ -172,16 +177,19 @@ def apr_pipeline(root: Path, device: str, batches: int, num_workers: int, frame_
         "pipeline_batches": total,
         "pipeline_rounds": rounds,
         "pipeline_workers": num_workers,
+        "pipeline_loader_workers": workers,
     }
     label = "frame cache" if frame_cache else "no frame cache: decoding every epoch"
-    print(f"APR through the PoseDataModule over {root} ({label}; crop 64², batch 16, {num_workers} workers, "
+    print(f"APR through the PoseDataModule over {root} ({label}; crop 64², batch 16, num_workers {num_workers}, "
+          f"cached_workers {cached_workers}: {workers} loader workers, "
           f"{rounds} rounds of {batches} batches): setup {setup_seconds:.2f} s, {result['apr_loader_samples_per_s']:.1f} samples/s vs "
           f"{result['apr_memory_samples_per_s']:.1f} in memory, pipeline_efficiency {result['pipeline_efficiency']:.2f}"
-          f"{' (goal ≥ 0.9)' if frame_cache else ''} (per batch: waiting for the loader "
+          f"{' (goal ≥ 0.9)' if frame_cache and cached_workers == 'auto' else ''} (per batch: waiting for the loader "
           f"{1000 * result['pipeline_loader_wait_s_per_batch']:.0f} ms, augmentation "
           f"{1000 * result['pipeline_augmentation_s_per_batch']:.0f} ms, step {1000 * result['pipeline_step_s_per_batch']:.0f} ms, "
           f"in memory {1000 * result['pipeline_memory_step_s_per_batch']:.0f} ms)")
-    return result if frame_cache else {f"{key}_no_frame_cache": value for key, value in result.items()}
+    suffix = "" if frame_cache and cached_workers == "auto" else "_no_frame_cache" if not frame_cache else "_cached_workers"
+    return {f"{key}{suffix}": value for key, value in result.items()}
 
 
 def rpr_cache_epochs(root: Path) -> dict:
@@ -285,6 +293,10 @@ def main() -> None:
         rounds, batches = (3, 6) if args.quick else (4, 12)
         results.update(apr_pipeline(args.data, args.device, batches, args.workers, frame_cache=False, rounds=rounds))
         results.update(apr_pipeline(args.data, args.device, batches, args.workers, rounds=rounds))
+        # The frame cache's frames through worker processes all the same (how it ran before
+        # cached_workers; what a loader on an accelerator does).
+        results.update(apr_pipeline(args.data, args.device, batches, args.workers, rounds=rounds,
+                                    cached_workers=args.workers))
         results.update(rpr_cache_epochs(args.data))
 
     name = "throughput_cuda" if device.type == "cuda" else "throughput"

@@ -17,6 +17,7 @@ from vipr.core.files import TEMP_PREFIX
 from vipr.data.frame_cache import FrameCache
 from vipr.data.images import load_rgb
 from vipr.flow.cache import FlowCache
+from vipr.flow.index import ImageDigestIndex
 
 SHORT_SIDE = 24
 
@@ -198,12 +199,14 @@ def test_frames_of_other_sizes_and_undecodable_frames(dataset, tmp_path, caplog)
 
 
 def test_loader_workers_read_the_cache_and_decode_nothing(dataset, tmp_path, decodes):
-    module = datamodule(dataset, tmp_path / "cache", num_workers=2, validation="test")
+    # cached_workers 2: the frame cache read by worker processes, as on an accelerator.
+    module = datamodule(dataset, tmp_path / "cache", num_workers=2, cached_workers=2, validation="test")
     module.setup("fit")  # two workers decode, the main process writes the shards
     assert decodes() == 16 + 16 + 6  # the training statistics, the training streams, the test stream
     shards = sorted((tmp_path / "cache" / "frames").glob("*.npy"))
     assert len(shards) == 3
     loader = module.val_dataloader()  # the test stream, in order, through two worker processes
+    assert loader.num_workers == 2
     expected = [torch.stack([load_rgb(window.images[i], SHORT_SIDE) for i in range(3)])
                 for window in module.windows("validation")]
     start = decodes()
@@ -211,6 +214,32 @@ def test_loader_workers_read_the_cache_and_decode_nothing(dataset, tmp_path, dec
         assert torch.equal(torch.cat(epoch_images(loader)), torch.stack(expected))
     assert sum(len(images) for images in epoch_images(module.train_dataloader())) == len(module.windows("train"))
     assert decodes() == start
+
+
+def test_a_cached_loader_runs_in_the_training_process_on_a_cpu(dataset, tmp_path, monkeypatch):
+    from lightning.pytorch import Trainer
+
+    from vipr.core.errors import ConfigError
+
+    module = datamodule(dataset, tmp_path / "cache", num_workers=2, validation="test")
+    module.setup("fit")
+    # Every frame is in the frame cache: no workers on a CPU (no trainer and no CUDA here, or a CPU trainer).
+    assert module.train_dataloader().num_workers == 0 and module.val_dataloader().num_workers == 0
+    module.trainer = Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False)
+    assert module.train_dataloader().num_workers == 0
+    module.trainer = None
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)  # an accelerator's loader keeps its workers
+    assert module.train_dataloader().num_workers == 2
+    monkeypatch.undo()
+    explicit = datamodule(dataset, tmp_path / "cache", num_workers=2, cached_workers=1, validation="none")
+    explicit.setup("fit")
+    assert explicit.train_dataloader().num_workers == 1
+    decoding = datamodule(dataset, tmp_path / "cache", num_workers=2, frame_cache=False, validation="none")
+    decoding.setup("fit")
+    assert decoding.train_dataloader().num_workers == 2  # frames decoded every epoch: the workers do it
+    for value in (-1, "some"):
+        with pytest.raises(ConfigError, match=f"dataset.cached_workers must be .* or auto, got {value!r}"):
+            datamodule(dataset, tmp_path / "cache", cached_workers=value)
 
 
 # -- zone features from memory -------------------------------------------------------------
@@ -236,16 +265,24 @@ def test_zone_features_come_from_one_pack_once_cached(dataset, tmp_path, monkeyp
     loader = first.train_dataloader()
     computed = epoch_zones(loader)
     assert first.flow_cache.stats["misses"] == len(pairs)
-    # The second epoch reads no entry file: this process kept what it computed.
-    read = []
-    real_read = FlowCache._read
+    # The second epoch reads no entry file and stats no image: this process kept what it computed
+    # and each window's keys.
+    read, digests = [], []
+    real_read, real_digest = FlowCache._read, ImageDigestIndex.digest
     monkeypatch.setattr(FlowCache, "_read", lambda self, path, check: (read.append(path), real_read(self, path, check))[1])
+    monkeypatch.setattr(ImageDigestIndex, "digest", lambda self, path: (digests.append(path), real_digest(self, path))[1])
     assert all(torch.equal(epoch_zones(loader)[key], value) for key, value in computed.items())
-    assert read == []
+    assert read == [] and digests == []
 
-    later = zones_module(dataset, tmp_path / "cache")
+    uncached = zones_module(dataset, tmp_path / "other-cache", num_workers=2)
+    uncached.setup("fit")
+    assert uncached.train_dataloader().num_workers == 2  # the workers compute the flow
+    read.clear()  # its look for a pack
+
+    later = zones_module(dataset, tmp_path / "cache", num_workers=2)
     later.setup("fit")
     loader = later.train_dataloader()  # every pair has an entry: the pack is written from them
+    assert loader.num_workers == 0  # every pair in memory, on a CPU: no worker processes
     packs = list((tmp_path / "cache" / "flow" / "packs").glob("*.zones.npz"))
     assert len(packs) == 1 and len(read) == len(pairs)
     read.clear()

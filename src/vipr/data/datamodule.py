@@ -7,7 +7,8 @@ loaded comes from the stage: its LightningModule's ``inputs``
 decoded and resized once, in :meth:`PoseDataModule.setup`, into the frame cache
 (:mod:`vipr.data.frame_cache`, memory-mapped uint8 per camera stream; ``dataset.frame_cache:
 false`` decodes in the workers every epoch instead); workers copy them out of it (uint8, so the
-host-to-device copy is small); cropping, colour jitter and the conversion to float run on the
+host-to-device copy is small; on a CPU trainer the training process itself, see
+:meth:`PoseDataModule.loader_workers`); cropping, colour jitter and the conversion to float run on the
 device in :meth:`PoseDataModule.on_after_batch_transfer` (kornia), with the same random parameters
 for the frames of a sample, drawn anew every epoch.
 
@@ -69,6 +70,10 @@ class WindowDataset(Dataset):
         self.flow_cache = flow_cache
         self.flow_backend = flow_backend
         self.frame_cache = frame_cache
+        # Window index → its pairs' cache keys, derived (images stat'ed) once per loader process:
+        # from then on the window's zone features come from memory without touching a file. An
+        # image replaced during a fit is seen by the next fit's loaders.
+        self._pair_keys: dict[int, list[str]] = {}
 
     def image(self, path: Path) -> torch.Tensor:
         """``(3, H, W)`` uint8 RGB of a frame, resized to ``short_side``."""
@@ -90,8 +95,21 @@ class WindowDataset(Dataset):
         if self.image_frames:
             item["images"] = torch.stack([self.image(window.images[i]) for i in self.image_frames])
         if self.flow_cache is not None:
-            item["zones"] = self.flow_cache.zone_features_from_files(window_pairs(window), self.flow_backend)
+            item["zones"] = self.zones(index, window)
         return item
+
+    def zones(self, index: int, window: Window) -> torch.Tensor:
+        """``(3, 2·Z²)`` zone features of the window's pairs, computed where the cache lacks them."""
+        keys = self._pair_keys.get(index)
+        if keys is not None:
+            kept = self.flow_cache.kept(keys)
+            if kept is not None:
+                return kept
+        pairs = window_pairs(window)
+        keys = [self.flow_cache.pair_key(*pair) for pair in pairs]
+        zones = self.flow_cache.zone_features_from_files(pairs, self.flow_backend, keys=keys)
+        self._pair_keys[index] = keys
+        return zones
 
 
 def window_pairs(window: Window) -> list[tuple[Path, Path]]:
@@ -186,6 +204,12 @@ class PoseDataModule(LightningDataModule):
             raise ConfigError(f"data.image_frames must be indices 0-{WINDOW_SIZE - 1}, got {image_frames}")
         if dataset.short_side is not None and dataset.crop is not None and dataset.short_side < dataset.crop:
             raise ConfigError(f"dataset.short_side ({dataset.short_side}) must be at least dataset.crop ({dataset.crop})")
+        for key in ("num_workers", "cached_workers"):
+            value = getattr(dataset, key)
+            if not (key == "cached_workers" and value == "auto") and (
+                    isinstance(value, bool) or not isinstance(value, int) or value < 0):
+                raise ConfigError(f"dataset.{key} must be a number of worker processes (0 or more)"
+                                  f"{' or auto' if key == 'cached_workers' else ''}, got {value!r}")
         if not 0.0 <= dataset.holdout_fraction < 1.0:
             raise ConfigError(f"dataset.holdout_fraction must be in [0, 1), got {dataset.holdout_fraction}")
         self.dataset = dataset
@@ -199,6 +223,7 @@ class PoseDataModule(LightningDataModule):
         self.holdout_fraction = dataset.holdout_fraction
         self.holdout_segments = dataset.holdout_segments
         self.num_workers = dataset.num_workers
+        self.cached_workers = dataset.cached_workers
         self.validate = dataset.validate
         self.cache_dir = Path(dataset.cache_dir).expanduser() if dataset.cache_dir else self.root / ".vipr-cache"
         self.batch_size = batch_size
@@ -384,10 +409,15 @@ class PoseDataModule(LightningDataModule):
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         dataset = self._dataset(self.windows(split))
+        cached = True
         if dataset.flow_cache is not None:
             # Once every pair is cached, their zone features go to the workers in memory
             # (inherited or pickled with the dataset), read from one file.
-            dataset.flow_cache.load_pack([pair for window in dataset.windows for pair in window_pairs(window)])
+            cached = dataset.flow_cache.load_pack([pair for window in dataset.windows for pair in window_pairs(window)])
+        if self.image_frames:
+            cached = cached and self.frame_cache is not None and all(
+                window.images[i] in self.frame_cache for window in dataset.windows for i in self.image_frames)
+        workers = self.loader_workers(cached)
         trainer = self.trainer
         if shuffle and (trainer is None or trainer.world_size == 1):
             # Same order in a resumed run, also after a mid-epoch checkpoint (vipr.data.resumable);
@@ -405,14 +435,26 @@ class PoseDataModule(LightningDataModule):
             # Its own generator: creating an iterator mid-epoch (a resumed run) then draws nothing
             # from the global random state that augmentation and dropout use.
             generator=torch.Generator().manual_seed(torch.initial_seed() % 2**63),
-            num_workers=self.num_workers,
+            num_workers=workers,
             worker_init_fn=leave_stop_signals_to_the_trainer,
-            persistent_workers=self.num_workers > 0,
+            persistent_workers=workers > 0,
             pin_memory=torch.cuda.is_available(),
             # Every window every epoch: a dropped last batch would leave its pairs out of the
             # first epoch's flow cache, and a later epoch would then open their images.
             drop_last=False,
         )
+
+    def loader_workers(self, cached: bool) -> int:
+        """Worker processes of a loader: ``dataset.cached_workers`` when its every item is cached
+        (``auto``: none when training on a CPU, see :class:`~vipr.data.settings.DatasetSettings`),
+        else ``dataset.num_workers``."""
+        if not cached:
+            return self.num_workers
+        if self.cached_workers != "auto":
+            return self.cached_workers
+        trainer = self.trainer
+        on_cpu = trainer.strategy.root_device.type == "cpu" if trainer is not None else not torch.cuda.is_available()
+        return 0 if on_cpu else self.num_workers
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)

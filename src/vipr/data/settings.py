@@ -44,7 +44,13 @@ class DatasetSettings:
         holdout_fraction: fraction of each training sequence held out with ``validation=holdout``.
         holdout_segments: the held-out frames are this many contiguous pieces spread along each
             sequence (1: its tail); see :func:`vipr.data.datamodule.split_holdout`.
-        num_workers: DataLoader worker processes that decode images and compute flow.
+        num_workers: DataLoader worker processes that decode images and compute flow (and that
+            fill the frame cache in set-up).
+        cached_workers: worker processes for a loader whose every item is cached (each frame in
+            the frame cache, each pair's zone features in memory from a pack), where a worker
+            only copies arrays: ``auto`` runs such a loader in the trainer's process when it
+            trains on a CPU (the copy costs less than handing a batch between processes, and the
+            training step already uses every core) and with ``num_workers`` otherwise.
         cache_dir: where statistics, flow and stage predictions are cached; default
             ``<root>/.vipr-cache``.
         frame_cache: keep the decoded, resized frames of the image stages in ``<cache_dir>/frames``
@@ -64,6 +70,7 @@ class DatasetSettings:
     holdout_fraction: float = 0.1
     holdout_segments: int = 3
     num_workers: int = 2
+    cached_workers: int | Literal["auto"] = "auto"
     cache_dir: str | None = None
     frame_cache: bool = True
     validate: Literal["quick", "decode", "off"] = "quick"

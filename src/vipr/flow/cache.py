@@ -280,7 +280,8 @@ class FlowCache:
         return None
 
     # -- the one call the data pipeline makes ----------------------------------------------
-    def zone_features_for(self, pairs: Sequence[ImagePair], compute: ComputeFlow) -> torch.Tensor:
+    def zone_features_for(self, pairs: Sequence[ImagePair], compute: ComputeFlow,
+                          keys: Sequence[str] | None = None) -> torch.Tensor:
         """Zone features ``(N, 2·Z²)`` float32 (CPU) of ``pairs``, computing only what the cache lacks.
 
         For each pair: (a) the image digests come from the index (``os.stat`` only) or, for
@@ -293,8 +294,9 @@ class FlowCache:
             compute: ``compute(missing) -> flow (len(missing), 2, h, w)`` in pixels for the pairs
                 at those indices, e.g. ``lambda missing: flow_from_files(backend, [pairs[i] for
                 i in missing], preprocessing)``, or a slice of a batch already on the GPU.
+            keys: the pairs' :meth:`pair_key` values, when the caller has just derived them.
         """
-        keys = [self.pair_key(image1, image2) for image1, image2 in pairs]
+        keys = list(keys) if keys is not None else [self.pair_key(image1, image2) for image1, image2 in pairs]
         features: list[np.ndarray | None] = [self.get(key) for key in keys]
         missing = [i for i, feature in enumerate(features) if feature is None]
         self.stats["hits"] += len(pairs) - len(missing)
@@ -313,13 +315,22 @@ class FlowCache:
             return torch.zeros(0, self.feature_size)
         return torch.from_numpy(np.stack(features))
 
+    def kept(self, keys: Sequence[str]) -> torch.Tensor | None:
+        """Zone features ``(N, 2·Z²)`` float32 of entries this process holds in memory, by key; None
+        unless all are held (no file is read, no image stat'ed)."""
+        features = [self._memory.get(key) for key in keys]
+        if not features or any(feature is None for feature in features):
+            return None
+        self.stats["hits"] += len(keys)
+        return torch.from_numpy(np.stack(features))
+
     def _check_backend(self, backend: FlowBackend) -> None:
         if backend.identity() != self.configuration["flow"]:
             raise ValueError(f"backend {backend!r} is not the one this cache was built for "
                              f"({self.configuration['flow']['backend']}, fingerprint {self.fingerprint[:12]}…)")
 
     def zone_features_from_files(self, pairs: Sequence[ImagePair], backend: FlowBackend,
-                                 device: torch.device | str = "cpu") -> torch.Tensor:
+                                 device: torch.device | str = "cpu", keys: Sequence[str] | None = None) -> torch.Tensor:
         """:meth:`zone_features_for` with the missing pairs' flow computed from their files.
 
         The files are read with this cache's :attr:`preprocessing` (so the key and the flow
@@ -331,7 +342,8 @@ class FlowCache:
         """
         self._check_backend(backend)
         return self.zone_features_for(
-            pairs, lambda missing: flow_from_files(backend, [pairs[i] for i in missing], self.preprocessing, device)
+            pairs, lambda missing: flow_from_files(backend, [pairs[i] for i in missing], self.preprocessing, device),
+            keys,
         )
 
     def fill(self, pairs: Sequence[ImagePair], backend: FlowBackend, *, batch_size: int = 32,
