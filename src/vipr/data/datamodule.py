@@ -70,10 +70,10 @@ class WindowDataset(Dataset):
         self.flow_cache = flow_cache
         self.flow_backend = flow_backend
         self.frame_cache = frame_cache
-        # Window index → its pairs' cache keys, derived (images stat'ed) once per loader process:
-        # from then on the window's zone features come from memory without touching a file. An
-        # image replaced during a fit is seen by the next fit's loaders.
-        self._pair_keys: dict[int, list[str]] = {}
+        # Per window, its pairs' flow-cache keys, derived (images stat'ed) once when the loader is
+        # made (PoseDataModule._loader): every epoch then finds a window's zone features in memory
+        # by them without touching a file. An image replaced during a fit is seen by the next fit.
+        self.pair_keys: list[list[str]] | None = None
 
     def image(self, path: Path) -> torch.Tensor:
         """``(3, H, W)`` uint8 RGB of a frame, resized to ``short_side``."""
@@ -100,16 +100,12 @@ class WindowDataset(Dataset):
 
     def zones(self, index: int, window: Window) -> torch.Tensor:
         """``(3, 2·Z²)`` zone features of the window's pairs, computed where the cache lacks them."""
-        keys = self._pair_keys.get(index)
-        if keys is not None:
-            kept = self.flow_cache.kept(keys)
+        if self.pair_keys is not None:
+            kept = self.flow_cache.kept(self.pair_keys[index])
             if kept is not None:
                 return kept
-        pairs = window_pairs(window)
-        keys = [self.flow_cache.pair_key(*pair) for pair in pairs]
-        zones = self.flow_cache.zone_features_from_files(pairs, self.flow_backend, keys=keys)
-        self._pair_keys[index] = keys
-        return zones
+        return self.flow_cache.zone_features_from_files(
+            window_pairs(window), self.flow_backend, keys=self.pair_keys[index] if self.pair_keys is not None else None)
 
 
 def window_pairs(window: Window) -> list[tuple[Path, Path]]:
@@ -411,9 +407,12 @@ class PoseDataModule(LightningDataModule):
         dataset = self._dataset(self.windows(split))
         cached = True
         if dataset.flow_cache is not None:
+            pairs = [window_pairs(window) for window in dataset.windows]
+            dataset.pair_keys = [[dataset.flow_cache.pair_key(*pair) for pair in window] for window in pairs]
             # Once every pair is cached, their zone features go to the workers in memory
             # (inherited or pickled with the dataset), read from one file.
-            cached = dataset.flow_cache.load_pack([pair for window in dataset.windows for pair in window_pairs(window)])
+            cached = dataset.flow_cache.load_pack([pair for window in pairs for pair in window],
+                                                  [key for keys in dataset.pair_keys for key in keys])
         if self.image_frames:
             cached = cached and self.frame_cache is not None and all(
                 window.images[i] in self.frame_cache for window in dataset.windows for i in self.image_frames)

@@ -222,15 +222,16 @@ class FlowCache:
         name = text_sha256("\n".join([self.fingerprint, *sorted(set(keys))]))
         return self.root / "packs" / (name + PACK_SUFFIX)
 
-    def load_pack(self, pairs: Sequence[ImagePair]) -> bool:
+    def load_pack(self, pairs: Sequence[ImagePair], keys: Sequence[str] | None = None) -> bool:
         """Put the zone features of ``pairs`` in memory from their pack; returns whether all are there.
 
         Reads the pack of their keys; where there is none (or a bad one), writes it from the
         entries if every pair has one. With a pair not cached yet it stops at the first such
         pair and returns False (nothing is computed: the pairs are filled as usual). Hashes the
-        images the index does not know, like :meth:`pair_key`.
+        images the index does not know, like :meth:`pair_key`; ``keys``: the pairs' keys, when
+        the caller has just derived them.
         """
-        keys = sorted({self.pair_key(image1, image2) for image1, image2 in pairs})
+        keys = sorted(set(keys) if keys is not None else {self.pair_key(image1, image2) for image1, image2 in pairs})
         if not keys:
             return True
         path = self.pack_path(keys)
