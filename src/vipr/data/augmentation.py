@@ -4,9 +4,10 @@ Training: the evaluation's centre crop (or the whole frame), jittered by a small
 zoom (PoseNet's random crops), colour jitter and, with ``lighting``, what a recording under other
 light looks like: another colour temperature (kornia's Planckian jitter), a lighting gradient
 across the image and more sensor noise. The hue shift is a rotation of each pixel's colour about
-the grey axis of RGB space (:class:`RandomHueRotation`), one 3×3 matrix per sample. The random parameters are the same for all frames of one
-sample (so the frames of a window stay consistent, as camera images of one moment would) and
-differ across samples. Evaluation: the centre crop.
+the grey axis of RGB space (:class:`RandomHueRotation`), one 3×3 matrix per sample. The random
+parameters are the same for all frames of one sample (so the frames of a window stay
+consistent, as camera images of one moment would) and differ across samples. Evaluation: the
+centre crop.
 
 Why not a random *resized* crop over most of the image: a pose regressor learns what a view
 at a pose looks like. Training on crops that cover 60–100 % of the image, squeezed to a square,
@@ -34,8 +35,9 @@ class RandomHueRotation(K.RandomHue):
     (exactly for θ = ±120°), keeps greys grey and keeps the mean of R, G and B; saturated colours
     rotated out of the RGB cube are clipped, where HSV keeps their largest and smallest channel.
     Why not HSV: its conversions are tens of elementwise passes over the image, the costliest
-    step of the training augmentation on a CPU (benchmarks/README.md, "Data loading"); this is
-    one 3×3 matrix per image. The sign follows HSV: a positive shift turns red towards green.
+    step of the training augmentation on a CPU (benchmarks/README.md, "throughput.py", with the
+    seed comparison that made it the default); this is one 3×3 matrix per image. The sign
+    follows HSV: a positive shift turns red towards green.
     """
 
     def apply_transform(self, input: torch.Tensor, params: dict, flags: dict,
