@@ -188,7 +188,12 @@ def apr_pipeline(root: Path, device: str, batches: int, num_workers: int, frame_
           f"{1000 * result['pipeline_loader_wait_s_per_batch']:.0f} ms, augmentation "
           f"{1000 * result['pipeline_augmentation_s_per_batch']:.0f} ms, step {1000 * result['pipeline_step_s_per_batch']:.0f} ms, "
           f"in memory {1000 * result['pipeline_memory_step_s_per_batch']:.0f} ms)")
-    suffix = "" if frame_cache and cached_workers == "auto" else "_no_frame_cache" if not frame_cache else "_cached_workers"
+    if not frame_cache:
+        suffix = "_no_frame_cache"
+    elif cached_workers != "auto":
+        suffix = "_cached_workers"
+    else:
+        suffix = ""
     return {f"{key}{suffix}": value for key, value in result.items()}
 
 

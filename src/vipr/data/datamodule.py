@@ -100,12 +100,12 @@ class WindowDataset(Dataset):
 
     def zones(self, index: int, window: Window) -> torch.Tensor:
         """``(3, 2·Z²)`` zone features of the window's pairs, computed where the cache lacks them."""
-        if self.pair_keys is not None:
-            kept = self.flow_cache.kept(self.pair_keys[index])
+        keys = self.pair_keys[index] if self.pair_keys is not None else None
+        if keys is not None:
+            kept = self.flow_cache.kept(keys)
             if kept is not None:
                 return kept
-        return self.flow_cache.zone_features_from_files(
-            window_pairs(window), self.flow_backend, keys=self.pair_keys[index] if self.pair_keys is not None else None)
+        return self.flow_cache.zone_features_from_files(window_pairs(window), self.flow_backend, keys=keys)
 
 
 def window_pairs(window: Window) -> list[tuple[Path, Path]]:
@@ -200,12 +200,14 @@ class PoseDataModule(LightningDataModule):
             raise ConfigError(f"data.image_frames must be indices 0-{WINDOW_SIZE - 1}, got {image_frames}")
         if dataset.short_side is not None and dataset.crop is not None and dataset.short_side < dataset.crop:
             raise ConfigError(f"dataset.short_side ({dataset.short_side}) must be at least dataset.crop ({dataset.crop})")
-        for key in ("num_workers", "cached_workers"):
-            value = getattr(dataset, key)
-            if not (key == "cached_workers" and value == "auto") and (
-                    isinstance(value, bool) or not isinstance(value, int) or value < 0):
-                raise ConfigError(f"dataset.{key} must be a number of worker processes (0 or more)"
-                                  f"{' or auto' if key == 'cached_workers' else ''}, got {value!r}")
+        if isinstance(dataset.num_workers, bool) or not isinstance(dataset.num_workers, int) or dataset.num_workers < 0:
+            raise ConfigError(f"dataset.num_workers must be a number of worker processes (0 or more), "
+                              f"got {dataset.num_workers!r}")
+        cached_workers = dataset.cached_workers
+        if cached_workers != "auto" and (isinstance(cached_workers, bool) or not isinstance(cached_workers, int)
+                                         or cached_workers < 0):
+            raise ConfigError(f"dataset.cached_workers must be a number of worker processes (0 or more) or auto, "
+                              f"got {cached_workers!r}")
         if not 0.0 <= dataset.holdout_fraction < 1.0:
             raise ConfigError(f"dataset.holdout_fraction must be in [0, 1), got {dataset.holdout_fraction}")
         self.dataset = dataset
@@ -408,11 +410,13 @@ class PoseDataModule(LightningDataModule):
         cached = True
         if dataset.flow_cache is not None:
             pairs = [window_pairs(window) for window in dataset.windows]
-            dataset.pair_keys = [[dataset.flow_cache.pair_key(*pair) for pair in window] for window in pairs]
+            # Overlapping windows share pairs: each pair's key once.
+            keys = {pair: None for window in pairs for pair in window}
+            keys = {pair: dataset.flow_cache.pair_key(*pair) for pair in keys}
+            dataset.pair_keys = [[keys[pair] for pair in window] for window in pairs]
             # Once every pair is cached, their zone features go to the workers in memory
             # (inherited or pickled with the dataset), read from one file.
-            cached = dataset.flow_cache.load_pack([pair for window in pairs for pair in window],
-                                                  [key for keys in dataset.pair_keys for key in keys])
+            cached = dataset.flow_cache.load_pack(list(keys), list(keys.values()))
         if self.image_frames:
             cached = cached and self.frame_cache is not None and all(
                 window.images[i] in self.frame_cache for window in dataset.windows for i in self.image_frames)
