@@ -4,15 +4,15 @@
                                   [--accelerator gpu] [--budget apr=90 rpr=30 …]
 
 Per preset: the data (``vipr synth``), then ``vipr pipeline`` on a pipeline YAML written
-here (stages apr, rpr, pe, posenet, apr_lstm, e2e, each from its ``configs/*_quickstart.yaml``
-with the preset's data root, this script's sizes in the dataset section and its epochs as stage
-``arguments``), then the
-classical fusion (:mod:`vipr.baselines.fusion`: EKF at ViPR's one-frame look-ahead, and the RTS smoother
-over the whole sequence) on the pipeline's apr and rpr runs, then ``vipr.runs.report.build_report``
-over all of them. With ``--seeds`` all of it once per training seed (``seed_everything``; the data
+here (stages apr, rpr, pe (the paper's PE, ``vipr_paper``), pe_online, posenet, apr_lstm, e2e, each
+from its ``configs/*_quickstart.yaml`` with the preset's data root, this script's sizes in the
+dataset section and its epochs as stage ``arguments``, and the classical fusion of the apr and rpr
+runs, :mod:`vipr.baselines.fusion`: the EKF at lags 1 and 0 and the RTS smoother), then
+``vipr.runs.report.build_report`` over all of them. With ``--seeds`` all of it once per training seed (``seed_everything``; the data
 stays the same) into ``<out>/<preset>/seed-<n>``. Prints the paper's Table 1 per preset and run,
 then per preset and method the mean ± sd over seeds of the median errors and the improvements
-per seed (ViPR vs APR-only, EKF vs APR-only, ViPR vs EKF) with how many seeds agree; writes
+per seed (:data:`COLUMNS`: the paper's PE and the online PE vs APR-only, the online PE vs the EKF
+at the same look-ahead, …) with how many seeds agree; writes
 ``benchmarks/results/accuracy.json``: per preset ``{"seeds": {n: report.json-shaped object with a
 ``benchmark`` entry (mode, sizes, epochs, timings, load, the fusion's noise model)}, "summary"}``.
 
@@ -40,7 +40,12 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 PRESETS = ("industry2", "industry3", "sevenscenes")
-STAGES = ("apr", "rpr", "pe", "posenet", "apr_lstm", "e2e")
+STAGES = ("apr", "rpr", "pe", "pe_online", "posenet", "apr_lstm", "e2e")
+# The classical fusion of the apr and rpr runs: at the online PE's look-ahead (lag 1), causal (lag 0)
+# and the RTS smoother over the whole sequence (the pipeline's fusion stages).
+FUSION = ("fusion_ekf", "fusion_ekf_causal", "fusion_ekf_rts")
+# The data modules that cut windows from images (the PEs read cached stage predictions instead).
+WINDOW_STAGES = ("apr", "rpr", "posenet", "apr_lstm", "e2e")
 
 # --quick: frames per sequence (industry2 has 3 cameras, industry3 4 cameras and 2 training
 # drives, sevenscenes 1 camera and 2 training sequences), so a few hundred frames each, whole 43×32 frames,
@@ -51,10 +56,10 @@ QUICK_DATA = {"industry2": {"frames": 80, "width": 64, "height": 48},
 QUICK_IMAGES = {"short_side": 32, "crop": None}
 # The RPR and PE train on cached zone features / stage predictions in seconds an epoch (30 RPR
 # epochs: 8 s), the image stages take ~10 s an epoch: the small stages get many more epochs.
-QUICK_EPOCHS = {"apr": 8, "posenet": 8, "apr_lstm": 8, "rpr": 300, "pe": 60, "e2e": 1}
+QUICK_EPOCHS = {"apr": 8, "posenet": 8, "apr_lstm": 8, "rpr": 300, "pe": 60, "pe_online": 2, "e2e": 1}
 QUICK_LOADER = {"stride": 1, "num_workers": 0}
 FULL_IMAGES: dict = {}  # the quickstart dataset section's own (short side 48, whole frames)
-FULL_EPOCHS = {"apr": 60, "posenet": 60, "apr_lstm": 60, "rpr": 300, "pe": 150, "e2e": 5}
+FULL_EPOCHS = {"apr": 60, "posenet": 60, "apr_lstm": 60, "rpr": 300, "pe": 150, "pe_online": 4, "e2e": 5}
 FULL_LOADER = {"stride": 1, "num_workers": 4}
 # A larger held-out tail than the default 0.1: the fusion's noise and the PE's remedy are
 # calibrated on it, and --quick sequences are short.
@@ -91,7 +96,7 @@ def stage_arguments(stage: str, epochs: dict, loader: dict, accelerator: str, se
                  "--trainer.enable_progress_bar", "false", "--seed_everything", str(seed)]
     if budget and stage in budget:
         arguments += ["--trainer.max_time", max_time(budget[stage])]
-    if stage != "pe":
+    if stage in WINDOW_STAGES:
         arguments += ["--data.init_args.stride", str(loader["stride"])]
     return arguments
 
@@ -105,13 +110,13 @@ def pipeline_yaml(preset: str, root: Path, out: Path, images: dict, epochs: dict
     stages = {stage: {"configs": [str(REPO / "configs" / f"{stage}_quickstart.yaml")],
                       "arguments": stage_arguments(stage, epochs, loader, accelerator, seed, budget)}
               for stage in STAGES}
+    stages.update({name: True for name in FUSION})
     config = {"name": preset, "out": str(out), "dataset": dataset, "preset": preset, "seed": 0, "stages": stages}
     return yaml.safe_dump(config, sort_keys=False)
 
 
 def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerator: str, redo: bool,
                seed: int = 0, budget: dict[str, int] | None = None) -> dict:
-    from vipr.baselines.fusion import fuse_runs, method_name
     from vipr.orchestration.cli import main
     from vipr.runs.report import build_report, markdown
     from vipr.synth import synth
@@ -135,17 +140,11 @@ def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerato
     if main(["pipeline", "--config", str(config)]) != 0:
         raise SystemExit(f"[accuracy] {preset}: the pipeline failed (see above)")
     timings = {"pipeline_s": round(time.monotonic() - started, 1)}
-    fusion_folders = []
-    for lag in (1, None):
-        folder = out / method_name(lag)
-        fusion_started = time.monotonic()
-        metrics = fuse_runs(out / "apr", out / "rpr", folder, lag=lag,
-                            device="cuda" if accelerator == "gpu" else "cpu")
-        timings[f"{method_name(lag)}_s"] = round(time.monotonic() - fusion_started, 1)
+    for name in FUSION:
+        metrics = json.loads((out / name / "metrics.json").read_text())
         print(f"[accuracy] {preset}: {metrics['method']} median {metrics['position_median_m']:.3f} m / "
               f"{metrics['orientation_median_deg']:.2f}°", flush=True)
-        fusion_folders.append(folder)
-    report = build_report([out / stage for stage in STAGES] + fusion_folders, out,
+    report = build_report([out / stage for stage in (*STAGES, *FUSION)], out,
                           dataset={"root": str(root), "format": "7scenes", "scenes": None}, name=f"{preset} (seed {seed})")
     print(markdown(report), end="", flush=True)
     report["benchmark"] = {
@@ -156,6 +155,11 @@ def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerato
         "noise": json.loads((out / "fusion_ekf" / "metrics.json").read_text())["noise"],
     }
     return report
+
+
+COLUMNS = {"vipr_paper_vs_apr": "ViPR (paper) vs APR-only", "online_vs_apr": "online PE vs APR-only",
+           "ekf_vs_apr": "EKF (lag 1) vs APR-only", "online_vs_ekf": "online PE vs EKF (lag 1)",
+           "online_lag0_vs_ekf_lag0": "online PE (lag 0) vs EKF (lag 0)"}
 
 
 def gains(report: dict) -> dict[str, float | None]:
@@ -172,8 +176,9 @@ def gains(report: dict) -> dict[str, float | None]:
                   if name in rows and rows[name]["position_median_m"] > 0]
         return sum(values) / len(values) if values else None
 
-    return {"vipr_vs_apr": mean_gain("apr", "vipr"), "ekf_vs_apr": mean_gain("apr", "fusion_ekf"),
-            "vipr_vs_ekf": mean_gain("fusion_ekf", "vipr")}
+    return {"vipr_paper_vs_apr": mean_gain("apr", "vipr_paper"), "online_vs_apr": mean_gain("apr", "pe_online"),
+            "ekf_vs_apr": mean_gain("apr", "fusion_ekf"), "online_vs_ekf": mean_gain("fusion_ekf", "pe_online"),
+            "online_lag0_vs_ekf_lag0": mean_gain("fusion_ekf_causal", "pe_online_lag0")}
 
 
 def seed_summary(runs: dict[int, dict]) -> dict:
@@ -187,7 +192,7 @@ def seed_summary(runs: dict[int, dict]) -> dict:
         rows = [report["methods"][name]["mean_of_rows"] for report in runs.values() if name in report["methods"]]
         summary["methods"][name] = {key: spread([row[key] for row in rows])
                                     for key in ("position_median_m", "orientation_median_deg")}
-    for column in ("vipr_vs_apr", "ekf_vs_apr", "vipr_vs_ekf"):
+    for column in COLUMNS:
         values = [gains(report)[column] for report in runs.values()]
         values = [value for value in values if value is not None]
         if values:
@@ -196,13 +201,13 @@ def seed_summary(runs: dict[int, dict]) -> dict:
 
 
 def summary_text(summaries: dict[str, dict]) -> str:
-    from vipr.runs.report import METHOD_TITLES
+    from vipr.runs.methods import label
 
     methods = []
     for summary in summaries.values():
         methods += [name for name in summary["methods"] if name not in methods]
     lines = ["∅ total (mean of the test sequences' median position m / orientation °), mean ± sd over seeds:", "",
-             "| preset | seeds | " + " | ".join(METHOD_TITLES.get(name, name) for name in methods) + " |",
+             "| preset | seeds | " + " | ".join(label(name) for name in methods) + " |",
              "|" + " --- |" * (len(methods) + 2)]
     for preset, summary in summaries.items():
         cells = []
@@ -212,7 +217,7 @@ def summary_text(summaries: dict[str, dict]) -> str:
                          f"{values['position_median_m']['mean']:.2f} ± {values['position_median_m']['sd']:.2f} / "
                          f"{values['orientation_median_deg']['mean']:.1f} ± {values['orientation_median_deg']['sd']:.1f}")
         lines.append(f"| {preset} | {len(summary['seeds'])} | " + " | ".join(cells) + " |")
-    titles = {"vipr_vs_apr": "ViPR vs APR-only", "ekf_vs_apr": "EKF vs APR-only", "vipr_vs_ekf": "ViPR vs EKF"}
+    titles = COLUMNS
     lines += ["", "Total improvement (mean of the rows' improvements of the median position error; mean ± sd over "
                   "seeds; seeds with a gain; per seed):", "",
               "| preset | " + " | ".join(titles.values()) + " |", "|" + " --- |" * (len(titles) + 1)]

@@ -39,9 +39,9 @@ run() {
 run python benchmarks/latency.py --device cuda --quick
 run python benchmarks/latency.py --device cuda --quick --size paper
 run python benchmarks/throughput.py --device cuda --quick --data data/quickstart
-# Training seconds per stage: the whole accuracy run (data, six stages, their tests, the fusion)
+# Training seconds per stage: the whole accuracy run (data, seven stages, their tests, the fusion)
 # takes about the sum plus two minutes.
-read -r -a budget <<< "${ACCURACY_BUDGET:-apr=75 posenet=40 apr_lstm=40 rpr=25 pe=25 e2e=25}"
+read -r -a budget <<< "${ACCURACY_BUDGET:-apr=75 posenet=40 apr_lstm=40 rpr=25 pe=25 pe_online=20 e2e=25}"
 STEP_TIMEOUT=420 run python benchmarks/accuracy.py --presets industry3 --accelerator gpu --threads 4 \
   --budget "${budget[@]}" --out runs/accuracy-cuda --data data/accuracy-cuda \
   --json benchmarks/results/accuracy_cuda.json

@@ -1,7 +1,7 @@
 """Per-frame latency of streaming ViPR against the naive per-window cost (prints figures, asserts nothing).
 
     python benchmarks/latency.py [--quick] [--device cpu|cuda] [--size quickstart|paper] [--threads N]
-                                 [--frames N] [--no-overlap] [--data DIR] [--pe-checkpoint CKPT]
+                                 [--frames N] [--no-overlap] [--data DIR] [--pe-checkpoint CKPT] [--online]
 
 The networks and the input preparation are those of a shipped pipeline config, read through
 vipr's own parsers (so the figures follow the configs): ``quickstart`` = configs/quickstart.yaml
@@ -23,9 +23,14 @@ loop (so that a busy shared machine slows all of them alike):
 * ``naive_per_window_ms``: the window's APR and RPR recomputed from its four frames
   (:meth:`WindowViPR.predictions`: three encoder forwards, three flows) plus ``pe_ms``.
 
+``--online`` times the online PE instead (the quickstart plan's ``pe_online`` stage,
+:class:`~vipr.inference.online.StreamingOnlinePE`; also chosen by an online PE's ``--pe-checkpoint``):
+a push is one encoder forward beside one flow, then frame n's APR head, the RPR over the last two
+pairs and one PE step (``heads_rpr_ms``, ``pe_ms``: those alone); it has no window to recompute.
+
 Only frames at which a pose comes out are timed (the PE runs there), after five warm-up frames;
 figures are medians. ``streaming_ratio`` = per_frame_ms ÷ (encoder_ms + flow_ms) (goal ≤ 1.15).
-Writes benchmarks/results/latency[_paper|_trained][_cuda][_no_overlap].json.
+Writes benchmarks/results/latency[_paper|_trained][_online][_cuda][_no_overlap].json.
 """
 
 from __future__ import annotations
@@ -45,10 +50,12 @@ from pathlib import Path
 import torch
 
 from vipr.core.files import atomic_write_text
-from vipr.data.images import decode_bgr
+from vipr.core.images import decode_bgr
 from vipr.data.readers import read_sequences
 from vipr.flow.factory import default_backend_name
+from vipr.data.records import CENTRE
 from vipr.inference import InputSettings, StreamingViPR
+from vipr.inference.online import StreamingOnlinePE, open_stream
 from vipr.inference.streaming import streaming_threads
 from vipr.inference.window import WindowViPR
 from vipr.orchestration.commands import TOOLS, tool_parser
@@ -83,20 +90,24 @@ def stage_module(plan, arguments: list[str]):
     return cli.model.eval()
 
 
-def untrained(size: str, device: str, overlap: bool) -> StreamingViPR:
-    """StreamingViPR with untrained modules of the configured sizes of ``PIPELINES[size]``."""
+def untrained(size: str, device: str, overlap: bool, online: bool = False) -> StreamingViPR:
+    """StreamingViPR (or with ``online`` StreamingOnlinePE) with untrained modules of the configured
+    sizes of ``PIPELINES[size]``."""
     options = pipeline_options(PIPELINES[size])
     plans = options.stages.planned()
     for name in ("lightning.pytorch", "lightning.fabric"):  # the Trainer's start-up lines, "Seed set to"
         logging.getLogger(name).setLevel(logging.WARNING)
     torch.manual_seed(0)
-    apr, rpr, pe = (stage_module(plans[stage], UNTRAINED.get(stage, [])) for stage in ("apr", "rpr", "pe"))
+    pe_stage = "pe_online" if online else "pe"
+    if pe_stage not in plans:
+        raise SystemExit(f"{PIPELINES[size]}: its stage plan has no {pe_stage} stage")
+    apr, rpr, pe = (stage_module(plans[stage], UNTRAINED.get(stage, [])) for stage in ("apr", "rpr", pe_stage))
     dataset = options.dataset
     flow = dataset.flow
     if (flow.backend or default_backend_name(flow.weights)) != "dis":
         flow = dataclasses.replace(flow, weights=None, options={**flow.options, "random_weights": True})
     settings = InputSettings(dataset.short_side, dataset.crop, flow)
-    return StreamingViPR(apr, rpr, pe, settings, device=device, overlap=overlap)
+    return (StreamingOnlinePE if online else StreamingViPR)(apr, rpr, pe, settings, device=device, overlap=overlap)
 
 
 class Timer:
@@ -153,6 +164,7 @@ def main() -> None:
                         help="torch intra-op threads (default: vipr predict's, streaming_threads: half the cores "
                              "with overlap on a CPU)")
     parser.add_argument("--frames", type=int, default=None, help="timed frames (after the first pose and warm-up)")
+    parser.add_argument("--online", action="store_true", help="time the online PE (the plan's pe_online stage)")
     parser.add_argument("--no-overlap", action="store_true",
                         help="run the flow and the window's heads/RPR/PE after the encoder, not beside it")
     args = parser.parse_args()
@@ -160,14 +172,16 @@ def main() -> None:
     device = torch.device(args.device)
     overlap = not args.no_overlap
     torch.set_num_threads(args.threads or streaming_threads(device, overlap))
-    vipr = (StreamingViPR.from_checkpoints(args.pe_checkpoint, device=device, overlap=overlap) if args.pe_checkpoint
-            else untrained(args.size, args.device, overlap))
-    # The first pose comes with the 4th frame, or with the K-th window for a PE context K > 3.
-    first_pose = 3 + (vipr.context - 1 if vipr.context > 3 else 0)
+    vipr = (open_stream(args.pe_checkpoint, device=device, overlap=overlap) if args.pe_checkpoint
+            else untrained(args.size, args.device, overlap, args.online))
+    online = isinstance(vipr, StreamingOnlinePE)
+    # The first pose comes with the 4th frame, or with the K-th window for a PE context K > 3; the
+    # online PE's with frame 1 + its look-ahead.
+    first_pose = 1 + vipr.latency if online else 3 + (vipr.context - 1 if vipr.context > 3 else 0)
     timed = args.frames or (40 if args.quick else 150)
     frames = quickstart_frames(args.data, first_pose + SKIP + timed)
     settings = vipr.settings
-    window = WindowViPR(*vipr.modules, settings, vipr.flow_backend, device=device)
+    window = None if online else WindowViPR(*vipr.modules, settings, vipr.flow_backend, device=device)
     timer = Timer(device)
     vipr.reset()
     with torch.inference_mode():
@@ -176,10 +190,15 @@ def main() -> None:
             pose = timer("per_frame", vipr.push, bgr)
             if timer.recording and pose is None:
                 raise RuntimeError(f"frame {index}: no pose from the streaming path once the window was full")
-            timer("encoder", vipr.encoder, vipr.encoder_input(bgr))
+            features = timer("encoder", vipr.encoder, vipr.encoder_input(bgr))
             if index >= 1:
                 timer("flow", vipr.flow_backend, vipr.flow_input(frames[index - 1]), vipr.flow_input(bgr))
-            if index >= 3:
+            if online and index >= 2:
+                # Frame n's head and the RPR over the last two pairs, then the step, on what push left.
+                z_p, z_q = timer("heads_rpr_head", vipr.heads.frame, features, CENTRE)
+                dp, dq = timer("heads_rpr_rpr", vipr.rpr, torch.stack(tuple(vipr.zones)[-2:])[None])
+                timer("pe", vipr.online.streaming_step, vipr.state, z_p, z_q, dp[:, -1], dq[:, -1])
+            elif not online and index >= 3:
                 # The window's work again on the buffers push left (same shapes, no state changed).
                 predictions = timer("heads_rpr", vipr.predictions)
                 if vipr.context == 3 or len(vipr.track) == vipr.context:
@@ -188,8 +207,11 @@ def main() -> None:
     vipr.close()
     per_frame = timer.median_ms("per_frame")
     encoder, flow = timer.median_ms("encoder"), timer.median_ms("flow")
-    heads_rpr, pe = timer.median_ms("heads_rpr"), timer.median_ms("pe")
-    naive = timer.median_ms("naive_window") + pe
+    pe = timer.median_ms("pe")
+    if online:
+        heads_rpr, naive = timer.median_ms("heads_rpr_head") + timer.median_ms("heads_rpr_rpr"), None
+    else:
+        heads_rpr, naive = timer.median_ms("heads_rpr"), timer.median_ms("naive_window") + pe
     apr = vipr.modules[0]
     results = {
         "machine": f"{platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
@@ -202,7 +224,8 @@ def main() -> None:
         "config": args.pe_checkpoint or str(PIPELINES[args.size].relative_to(CONFIGS.parent)),
         "weights": args.pe_checkpoint or "untrained (random) modules of the configured sizes",
         "apr_backbone": apr.hparams.get("backbone"),
-        "pe_context": vipr.context,
+        "pe": "online" if online else "window",
+        "pe_context": None if online else vipr.context,
         "settings": settings.to_dict(),
         "frames": len(timer.times["per_frame"]),
         "overlap": overlap,
@@ -213,20 +236,23 @@ def main() -> None:
         "pe_ms": pe,
         "naive_per_window_ms": naive,
         "streaming_ratio": per_frame / (encoder + flow),
-        "naive_over_streaming": naive / per_frame,
+        "naive_over_streaming": None if naive is None else naive / per_frame,
         "latency_frames": vipr.latency,
     }
     image = f"crop {settings.crop}²" if settings.crop else f"short side {settings.short_side}, whole frames"
     print(f"{results['machine']}, load average {load_start[0]:.2f} (end {results['load_average_end'][0]:.2f}); "
           f"{results['config']}: APR {results['apr_backbone']} {image}, flow {settings.flow.backend} "
-          f"{settings.flow.options}, PE context {vipr.context}, {results['frames']} frames, "
+          f"{settings.flow.options}, PE {'online' if online else f'context {vipr.context}'}, {results['frames']} frames, "
           f"overlap {'on' if overlap else 'off'}")
     print(f"streaming per frame {per_frame:.2f} ms  (encoder {encoder:.2f} ms + flow {flow:.2f} ms = "
           f"{encoder + flow:.2f} ms; heads+RPR {heads_rpr:.2f} ms, PE {pe:.2f} ms)")
-    print(f"naive per window    {naive:.2f} ms  ({naive / per_frame:.2f}× streaming)")
+    if naive is not None:
+        print(f"naive per window    {naive:.2f} ms  ({naive / per_frame:.2f}× streaming)")
     print(f"streaming_ratio     {results['streaming_ratio']:.3f}  (goal ≤ 1.15); pose of frame t output when "
           f"t+{vipr.latency} arrives")
     name = "latency_trained" if args.pe_checkpoint else "latency" if args.size == "quickstart" else f"latency_{args.size}"
+    if online:
+        name += "_online"
     if device.type == "cuda":
         name += "_cuda"
     if not overlap:

@@ -90,7 +90,7 @@ def evaluate(module, datamodule, loader: DataLoader) -> dict:
         if "images" in batch:
             batch["images"] = datamodule.augmentation(batch["images"], train=False)
         _, p_hat, q_hat, p, q = module._step(batch)
-        if hasattr(module, "every_head"):  # the APR family: frame t, the middle head
+        if hasattr(module, "head_poses"):  # the APR family: frame t, the middle head
             t = p_hat.shape[1] // 2
             p_hat, q_hat, p, q = p_hat[:, t], q_hat[:, t], p[:, t], q[:, t]
         positions.append(position_error(p_hat, p).flatten())

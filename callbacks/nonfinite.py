@@ -6,7 +6,7 @@ always adds it, ``--nonfinite.action``) looks at each step's loss before backwar
 gradients just before the optimiser step:
 
 * ``action: stop`` (default): the step is not applied and training ends with a
-  :class:`~vipr.orchestration.checkpoint_io.NonFiniteError` naming the step (the CLI prints
+  :class:`~vipr.core.errors.NonFiniteError` naming the step (the CLI prints
   ``vipr: error: …`` and exits 2); the checkpoints on disk are those of the last good epoch.
 * ``action: skip``: the step is not applied (every gradient set to None, so the optimiser leaves
   weights and moments alone), a warning names it, and training goes on; more than
@@ -25,7 +25,7 @@ from typing import Literal
 import torch
 from lightning.pytorch import Callback
 
-from vipr.orchestration.checkpoint_io import NonFiniteError
+from vipr.core.errors import NonFiniteError
 
 logger = logging.getLogger(__name__)
 

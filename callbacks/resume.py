@@ -29,6 +29,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -36,7 +37,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 from lightning.pytorch.utilities.rank_zero import rank_zero_info
 
-from vipr.core.errors import TrainingInterrupted
+from vipr.core.errors import ConfigError, TrainingInterrupted
 from vipr.data.resumable import follow_training_progress
 
 
@@ -52,22 +53,46 @@ class ResumeCheckpoint(ModelCheckpoint):
 
     def __init__(self, interval_minutes: float | None = 15.0, save_top_k: int = 0, **kwargs: Any):
         if kwargs.pop("save_last", None) is False:
-            raise ValueError("checkpoint.save_last cannot be false: resuming needs last.ckpt "
-                             "(trainer.enable_checkpointing: false turns checkpoints off)")
+            raise ConfigError("checkpoint.save_last cannot be false: resuming needs last.ckpt "
+                              "(trainer.enable_checkpointing: false turns checkpoints off)")
         super().__init__(save_last=True, save_top_k=save_top_k, **kwargs)
         if interval_minutes is not None and interval_minutes <= 0:
-            raise ValueError(f"checkpoint.interval_minutes must be positive or null, got {interval_minutes}")
+            raise ConfigError(f"checkpoint.interval_minutes must be positive or null, got {interval_minutes}")
         self.interval_minutes = interval_minutes
         self._last_write = time.monotonic()
         self._stop_signal: int | None = None  # noted by our handlers, or a SIGTERM seen via Lightning
         self._previous_handlers: dict[int, Any] = {}
 
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        super().load_state_dict(state_dict)
+        # A run folder copied or moved elsewhere (off a cluster, to scratch): Lightning keeps no
+        # record of its last.ckpt then and would write last-v1.ckpt beside it. It is the same run.
+        if not self.last_model_path and self.dirpath is not None:
+            self.last_model_path = str(Path(self.dirpath) / f"{self.CHECKPOINT_NAME_LAST}{self.FILE_EXTENSION}")
+
     # --- when to write ---------------------------------------------------------------------------
+
+    def setup(self, trainer, pl_module, stage: str) -> None:
+        super().setup(trainer, pl_module, stage)
+        if stage != "fit":
+            return
+        self._stop_signal = None
+        # Lightning registers its signal handlers after the set-up and the restore, just before
+        # the sanity check and the data loaders' start (Trainer._run): ours take over right then,
+        # so that a signal before the first step is noted the same way (under DDP Lightning's
+        # would run a collective inside the handler; see _install_signal_handlers).
+        connector = trainer._signal_connector
+        register = connector.register_signal_handlers
+
+        def register_then_ours() -> None:
+            register()
+            self._install_signal_handlers(trainer)
+
+        connector.register_signal_handlers = register_then_ours
 
     def on_train_start(self, trainer, pl_module) -> None:
         self._last_write = time.monotonic()
-        self._stop_signal = None
-        self._install_signal_handlers(trainer)
+        self._install_signal_handlers(trainer)  # where set-up ran without Lightning's registration
         # Under DDP the training loader's sampler is Lightning's, which would start a resumed
         # epoch at its first batch: link it to the restored loop progress (vipr.data.resumable).
         follow_training_progress(trainer)

@@ -17,7 +17,7 @@ model:
     dropout: 0.1
     learning_rate: 1.0e-3
     # β₁ = 3, not the paper's 30: on a schedule of a few hundred steps β₁ = 30 lets the
-    # orientation term dominate and the position stays near the mean (README, "Training a stage").
+    # orientation term dominate and the position stays near the mean (docs/training.md, "APR").
     beta: 3.0
     # Warm-up, then a cosine decay to nearly zero, per step.
     lr_scheduler: {class_path: vipr.stages.schedules.OneCycle}

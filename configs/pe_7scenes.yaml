@@ -12,7 +12,7 @@ model:
     # APR's own training predictions (no remedy).
     residual: false
 data:
-  class_path: vipr.data.stage_inputs.StageInputsDataModule
+  class_path: vipr.stages.pe_inputs.StageInputsDataModule
   init_args:
     apr_checkpoint: runs/7scenes/apr/checkpoints/last.ckpt
     rpr_checkpoint: runs/7scenes/rpr/checkpoints/last.ckpt

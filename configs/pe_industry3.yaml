@@ -13,7 +13,7 @@ model:
     # project's PE (residual output, augmented remedy) beside it as `pe_project`.
     residual: false
 data:
-  class_path: vipr.data.stage_inputs.StageInputsDataModule
+  class_path: vipr.stages.pe_inputs.StageInputsDataModule
   init_args:
     apr_checkpoint: runs/industry3/apr/checkpoints/last.ckpt
     rpr_checkpoint: runs/industry3/rpr/checkpoints/last.ckpt

@@ -1,4 +1,6 @@
-# PE (paper §3.3) on the quickstart data: needs runs/quickstart/apr and runs/quickstart/rpr.
+# ViPR's PE as the paper has it (paper §3.3) on the quickstart data: the pose of t itself from the
+# absolute inputs [p, q, Δp, Δq] of t-1, t, t+1, trained on the APR's and RPR's outputs of the
+# training images (no remedy). Needs runs/quickstart/apr and runs/quickstart/rpr.
 dataset: datasets/quickstart.yaml
 trainer:
   default_root_dir: runs/quickstart/pe
@@ -7,18 +9,16 @@ trainer:
 model:
   class_path: vipr.stages.pe.PEModule
   init_args:
-    # α₃ = 0.1, chosen on the validation split among 1, 0.3 and 0.1 (README, PE section).
+    # α₃, the weight the paper grid-searches (configs/sweeps/alpha3.yaml); 0.1 was chosen on the
+    # validation split among 1, 0.3 and 0.1 for these inputs (docs/methods.md).
     alpha: 0.1
     beta: 1.0
-    # Votes relative to the APR over 31 frames (about 9 s at 3.5 Hz), not the paper's absolute
-    # poses of t-1, t, t+1: the APR's error changes slowly along a path, so three frames cannot
-    # average it out, and absolute inputs let the PE learn corrections tied to places of the
-    # training map (README, "The PE").
-    inputs: relative
-    context: 31
+    inputs: absolute
+    residual: false
 data:
-  class_path: vipr.data.stage_inputs.StageInputsDataModule
+  class_path: vipr.stages.pe_inputs.StageInputsDataModule
   init_args:
     apr_checkpoint: runs/quickstart/apr/checkpoints/last.ckpt
     rpr_checkpoint: runs/quickstart/rpr/checkpoints/last.ckpt
     batch_size: 32
+    remedy: none

@@ -12,7 +12,7 @@ model:
     hidden: 128
     fc_hidden: 64
     # β₂ = 1: displacements between frames are centimetres, so β₂ = 10 weights the rotation so
-    # far above them that the forward motion stays at its mean (README, "Training a stage").
+    # far above them that the forward motion stays at its mean (docs/training.md, "RPR").
     beta: 1.0
     learning_rate: 3.0e-3
     lr_scheduler: {class_path: vipr.stages.schedules.OneCycle}

@@ -42,8 +42,37 @@ seed_torch_home()
 from vipr.synth import synth
 
 
+def xdist_group_of(item) -> str:
+    """Every test on the tiny pipeline in one group, else one group per test module."""
+    return "pipeline_run" if "pipeline_run" in item.fixturenames else item.module.__name__
+
+
+def pytest_collection_modifyitems(items) -> None:
+    """pytest-xdist groups (``--dist loadgroup``, pyproject's addopts): a test module runs on one
+    worker, so that its module-scoped trained fixtures are made once, and every test on the tiny
+    pipeline runs on one worker, which trains it once. The groups with a ``slow`` test go first
+    (the tiny pipeline's before all), so that no worker starts a long one when the rest are done."""
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(xdist_group_of(item)))
+    slow = {xdist_group_of(item) for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: (xdist_group_of(item) != "pipeline_run", xdist_group_of(item) not in slow))
+
+
 @pytest.fixture(scope="session")
 def synthetic_root(tmp_path_factory) -> Path:
     """The quickstart preset at 64×48, 40 frames per sequence (2 train sequences, 1 test)."""
     out = tmp_path_factory.mktemp("synthetic") / "quickstart"
     return synth(preset="quickstart", out=str(out), width=64, height=48, frames=40, progress=False, workers=1)
+
+
+@pytest.fixture(scope="session")
+def pipeline_run(synthetic_root, tmp_path_factory):
+    """The quickstart pipeline on the tiny data, every stage with the debug overlay."""
+    from pipelines import write_pipeline
+    from vipr.orchestration.cli import main
+
+    folder = tmp_path_factory.mktemp("pipeline")
+    out = folder / "runs"
+    config = write_pipeline(folder, synthetic_root, out)
+    assert main(["pipeline", "--config", str(config)]) == 0
+    return config, out

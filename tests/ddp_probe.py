@@ -23,7 +23,7 @@ def recording_put(self, key, *args, **kwargs):
 
 FlowCache.put = recording_put
 
-import vipr.data.stage_inputs as stage_inputs  # noqa: E402
+import vipr.stages.pe_inputs as stage_inputs  # noqa: E402
 
 _compute = stage_inputs.compute_window_predictions
 

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPOSITORY = Path(__file__).parents[1]
 SOURCE = REPOSITORY / "src"
 
@@ -88,6 +90,40 @@ def test_a_cycle_would_be_found():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 
+def package_of(module: str) -> str:
+    """The subpackage of vipr a module belongs to (``vipr.data.records`` → ``vipr.data``); a module
+    directly in vipr (``vipr.__main__``) is its own."""
+    return ".".join(module.split(".")[:2])
+
+
+def package_graph(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """Subpackage → the other subpackages its modules import (inside functions too)."""
+    packages = {package_of(module) for module in graph}
+    found = {package: set() for package in packages}
+    for module, imported in graph.items():
+        found[package_of(module)] |= {package_of(other) for other in imported} - {package_of(module)}
+    # vipr/__init__.py re-exports nothing the subpackages need: an edge into "vipr" is the package itself.
+    return {package: edges - {"vipr"} for package, edges in found.items()}
+
+
+def test_the_subpackages_import_one_way():
+    """Layers, not a web: no cycle between subpackages (callbacks/ included, as vipr.callbacks)."""
+    packages = package_graph(import_graph())
+    assert {"vipr.core", "vipr.data", "vipr.flow", "vipr.stages", "vipr.callbacks", "vipr.orchestration"} <= set(packages)
+    # What each layer may not import: the callbacks and the stages know nothing of the CLI.
+    assert "vipr.orchestration" not in packages["vipr.callbacks"] | packages["vipr.stages"]
+    assert packages["vipr.core"] == set()
+    assert cycles(packages) == []
+
+
+def test_a_package_cycle_would_be_found():
+    graph = {"vipr.data.a": {"vipr.flow.b"}, "vipr.flow.b": {"vipr.flow.c"}, "vipr.flow.c": {"vipr.data.d"},
+             "vipr.data.d": set()}
+    assert cycles(graph) == []
+    assert cycles(package_graph(graph)) == [["vipr.data", "vipr.flow"]]
+
+
+@pytest.mark.slow
 def test_every_module_imports_on_its_own():
     """Each module in a process where no other vipr module was imported before it."""
     script = (

@@ -138,3 +138,12 @@ def test_synthetic_data_loads_with_the_seven_scenes_reader(synthetic_root):
     assert all(sequence.intrinsics is not None and sequence.intrinsics.width == 64 for sequence in train + test)
     assert {sequence.metadata["split"] for sequence in train} == {"train"}
     assert len(make_windows(test)) == len(test[0]) - 3
+
+
+def test_a_config_with_a_moved_class_path_is_told_the_new_one():
+    from vipr.orchestration.parsing import condensed_parse_error
+
+    line = condensed_parse_error("Parser key \"data\": Problem with given class_path "
+                                 "'vipr.data.stage_inputs.StageInputsDataModule': module 'vipr.data' has no attribute "
+                                 "'stage_inputs'")
+    assert "\n" not in line and line.endswith("vipr.data.stage_inputs.… is now vipr.stages.pe_inputs.…")

@@ -93,6 +93,7 @@ def assert_same_training(single: Path, ddp: Path, medians: int) -> None:
     assert max((weights[name].float() - ddp_weights[name].float()).abs().max().item() for name in weights) < 1e-5
 
 
+@pytest.mark.slow
 def test_rpr_ddp_matches_one_process_and_computes_each_pair_once(rpr_runs):
     # The flow cache: every pair of the training and validation sequences written exactly once.
     keys = written_keys(rpr_runs["ddp"])

@@ -80,19 +80,20 @@ def test_evo_ape_of_the_report_trajectories_is_the_reports_median(tmp_path):
     # The APR on every frame; ViPR on the windows' frames 1 … N-3, so that evo has to pair its
     # poses with the right frames of a ground truth that covers more.
     write_tested_run(tmp_path / "apr", "apr", dataset, truth, lambda count: torch.arange(count), 0.3, seed=1)
-    write_tested_run(tmp_path / "vipr", "vipr", dataset, truth, lambda count: torch.arange(1, count - 2), 0.1, seed=2)
+    write_tested_run(tmp_path / "vipr", "vipr_paper", dataset, truth, lambda count: torch.arange(1, count - 2), 0.1, seed=2)
     report = build_report([tmp_path / "apr", tmp_path / "vipr"], tmp_path / "report", name="tiny")
 
     folder = tmp_path / "report" / "trajectories"
     for sequence, (positions, _, _) in truth.items():
-        for method, first, last in (("apr", 0, len(positions)), ("vipr", 1, len(positions) - 2)):
+        for method, first, last in (("apr", 0, len(positions)), ("vipr_paper", 1, len(positions) - 2)):
             stats, stamps, errors = evo_ape(folder / f"{file_stem(sequence)}_gt.tum",
                                             folder / f"{file_stem(sequence)}_{method}.tum", tmp_path / "evo")
             assert stats["median"] == pytest.approx(
                 report["methods"][method]["sequences"][sequence]["position_median_m"], abs=1e-6)
             # Frame by frame: every pose, each at its frame index in seconds.
             assert stamps.tolist() == [float(frame) for frame in range(first, last)]
-            predictions = read_predictions(tmp_path / method / "predictions" / "test.csv", ABSOLUTE_COLUMNS)[sequence]
+            predictions = read_predictions(tmp_path / {"vipr_paper": "vipr"}.get(method, method) / "predictions" / "test.csv",
+                                           ABSOLUTE_COLUMNS)[sequence]
             expected = [position_error(predictions[frame][:3], positions[frame]).item() for frame in range(first, last)]
             np.testing.assert_allclose(errors, expected, rtol=0, atol=1e-6)
 

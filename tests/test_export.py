@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import torch
 
 from test_inference import CROP, datamodule, one_torch_thread, stages, write_stage_checkpoints  # noqa: F401 (fixtures)
@@ -38,6 +39,7 @@ def test_exported_programs_match_the_eager_stages(datamodule, stages, tmp_path):
                 torch.testing.assert_close(value, reference, rtol=1e-5, atol=1e-5, msg=f"{name}, batch {batch}")
 
 
+@pytest.mark.slow
 def test_onnx_graphs_in_onnx_runtime_match_the_eager_stages(datamodule, stages, tmp_path):
     """vipr export --format onnx (the optional onnx extra): each graph in ONNX Runtime gives the
     eager stage's outputs at batch sizes other than the traced one."""

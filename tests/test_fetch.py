@@ -11,13 +11,13 @@ import os
 import re
 import socket
 import stat
-import threading
 import zipfile
 from pathlib import Path
 
 import pytest
 import torch
 from datasets import known_poses, write_cambridge, write_seven_scenes
+from helpers import loopback_server
 
 from vipr.core.errors import DataError
 from vipr.data import fetch as fetching
@@ -85,14 +85,8 @@ def handler_for(served: Served):
 @pytest.fixture
 def server():
     served = Served()
-    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler_for(served))
-    # A short poll interval: shutdown() waits for the serving loop's next poll.
-    thread = threading.Thread(target=httpd.serve_forever, kwargs={"poll_interval": 0.01}, daemon=True)
-    thread.start()
-    served.url = f"http://127.0.0.1:{httpd.server_address[1]}"
-    yield served
-    httpd.shutdown()
-    httpd.server_close()
+    with loopback_server(handler_for(served)) as served.url:
+        yield served
 
 
 # -- archives in the released layouts -------------------------------------------------------------

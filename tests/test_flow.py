@@ -152,8 +152,8 @@ def test_dis_on_generated_warehouse_pair_against_depth_flow(tmp_path):
     """EPE against flow from depth on a rendered pair (vipr.synth and vipr.core.camera)."""
     synth = pytest.importorskip("vipr.synth").synth
     camera = pytest.importorskip("vipr.core.camera")
-    from vipr.data.images import load_rgb
-    from vipr.data.records import Intrinsics
+    from vipr.core.images import load_rgb
+    from vipr.core.camera import Intrinsics
     from vipr.data.sevenscenes import read_depth, read_pose_file
 
     root = synth(preset="quickstart", out=str(tmp_path / "q"), width=96, height=72, frames=4, progress=False)

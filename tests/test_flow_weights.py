@@ -9,15 +9,13 @@ leaves the machine.
 from __future__ import annotations
 
 import hashlib
-import http.server
 import socket
-import threading
-from functools import partial
 from pathlib import Path
 
 import pytest
 import torch
 from torchvision.models.optical_flow import Raft_Large_Weights, Raft_Small_Weights, raft_small
+from helpers import files_of, loopback_server
 
 from vipr.core.errors import ConfigError
 from vipr.core.files import file_sha256
@@ -73,11 +71,6 @@ def assert_holds(network: torch.nn.Module, path: Path) -> None:
         assert torch.equal(loaded[key], tensor), key
 
 
-class Files(http.server.SimpleHTTPRequestHandler):
-    def log_message(self, *args):
-        pass
-
-
 @pytest.fixture
 def server(tmp_path, monkeypatch):
     """A loopback HTTP server over tmp_path/served, reached without any proxy."""
@@ -87,12 +80,8 @@ def server(tmp_path, monkeypatch):
     monkeypatch.setenv("NO_PROXY", "127.0.0.1")
     root = tmp_path / "served"
     root.mkdir()
-    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), partial(Files, directory=str(root)))
-    thread = threading.Thread(target=httpd.serve_forever, daemon=True)
-    thread.start()
-    yield root, f"http://127.0.0.1:{httpd.server_address[1]}"
-    httpd.shutdown()
-    httpd.server_close()
+    with loopback_server(files_of(root)) as url:
+        yield root, url
 
 
 def closed_port() -> int:

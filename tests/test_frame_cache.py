@@ -3,6 +3,7 @@ bit-exact frames, no decoding after the set-up, invalidation, damaged files, loa
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from datasets import known_poses, pose_datamodule, write_seven_scenes
 from vipr.core.errors import DataError
 from vipr.core.files import TEMP_PREFIX
 from vipr.data.frame_cache import FrameCache
-from vipr.data.images import load_rgb
+from vipr.core.images import load_rgb
 from vipr.flow.cache import FlowCache
 from vipr.flow.index import ImageDigestIndex
 
@@ -91,12 +92,12 @@ def test_no_epoch_and_no_later_run_decodes_an_image(dataset, tmp_path, decodes):
     module = datamodule(dataset, tmp_path / "cache")
     module.setup("fit")
     frames = 16
-    # The set-up decoded each training frame once into the cache, and once for the training
-    # statistics (vipr.data.statistics, cached by themselves).
-    assert decodes() == 2 * frames
+    # The set-up decoded each training frame once, into the cache; the training statistics
+    # (vipr.data.statistics) read them from it.
+    assert decodes() == frames
     loader = module.train_dataloader()
     first, second = epoch_images(loader), epoch_images(loader)
-    assert decodes() == 2 * frames
+    assert decodes() == frames
     expected = torch.stack([torch.stack([load_rgb(window.images[i], SHORT_SIDE) for i in range(3)])
                             for window in module.windows("train")])
     # The order is shuffled per epoch; each window's frames are the decoded ones.
@@ -148,6 +149,22 @@ def test_a_changed_image_or_short_side_gets_a_new_shard(dataset, tmp_path, decod
     assert smaller.load(second[0]).shape == (3, 12, 16)
     assert torch.equal(smaller.load(second[0]), load_rgb(second[0], 12))
     assert len(list((tmp_path / "frames").glob("*.npy"))) == 5  # nothing is overwritten in place
+
+
+def test_stale_shards_of_a_stream_are_pruned_once_unused(dataset, tmp_path):
+    first, second = frames_of(dataset, "seq-01"), frames_of(dataset, "seq-02")
+    folder = tmp_path / "frames"
+    FrameCache(folder, SHORT_SIDE).prepare([("seq-01", first), ("seq-02", second)])
+    FrameCache(folder, 12).prepare([("seq-01", first)])
+    assert len(list(folder.glob("*.npy"))) == 3  # the 24-pixel shards were used just now: kept
+    old = [path for path in folder.glob("*.json") if '"short_side": 24' in path.read_text()]
+    assert len(old) == 2
+    for manifest in old:  # as if their run ended two hours ago
+        os.utime(manifest, (manifest.stat().st_atime - 7200, manifest.stat().st_mtime - 7200))
+    FrameCache(folder, 12).prepare([("seq-01", first)])
+    # seq-01's 24-pixel shard is gone; seq-02 was not asked for, so its shard is nobody's to judge.
+    left = sorted(json.loads(path.read_text())["decoder"]["short_side"] for path in folder.glob("*.json"))
+    assert left == [12, 24] and len(list(folder.glob("*.npy"))) == 2
 
 
 @pytest.mark.parametrize("damage", ["truncated", "appended", "garbage", "wrong shape"])
@@ -202,7 +219,7 @@ def test_loader_workers_read_the_cache_and_decode_nothing(dataset, tmp_path, dec
     # cached_workers 2: the frame cache read by worker processes, as on an accelerator.
     module = datamodule(dataset, tmp_path / "cache", num_workers=2, cached_workers=2, validation="test")
     module.setup("fit")  # two workers decode, the main process writes the shards
-    assert decodes() == 16 + 16 + 6  # the training statistics, the training streams, the test stream
+    assert decodes() == 16 + 6  # the training streams and the test stream, once (the statistics read the cache)
     shards = sorted((tmp_path / "cache" / "frames").glob("*.npy"))
     assert len(shards) == 3
     loader = module.val_dataloader()  # the test stream, in order, through two worker processes

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from vipr.baselines import ekf, fusion, noise as noise_model
+from vipr.baselines import ekf, fusion
+from vipr.core import noise as noise_model
 from vipr.baselines.fusion import fuse_runs
-from vipr.baselines.noise import NoiseModel
+from vipr.core.noise import NoiseModel
 from vipr.core import geometry
 from vipr.core.geometry import orientation_error_deg
 from vipr.orchestration import cli
@@ -44,7 +45,7 @@ def noise_from_residuals(absolute, relative):
 def fuse_predictions(apr, rpr, noise):
     tensors = lambda rows: {s: {f: torch.as_tensor(v, dtype=torch.float64) for f, v in r.items()} for s, r in rows.items()}  # noqa: E731
     return {name: (frames, p.numpy(), q.numpy())
-            for name, (frames, p, q) in fusion.fuse_predictions(tensors(apr), tensors(rpr), noise).items()}
+            for name, (frames, p, q, _) in fusion.fuse_predictions(tensors(apr), tensors(rpr), noise).items()}
 
 
 from datasets import pose_matrix, rotation, write_seven_scenes
@@ -85,7 +86,7 @@ def test_exact_relative_poses_make_the_fused_error_well_below_the_absolute_error
     positions, rotations = trajectory()
     p_abs, R_abs = noisy_absolute(positions, rotations, 0.5, 5.0)
     dp, dR = exact_relative(positions, rotations)
-    p, R = fuse_sequence(p_abs, R_abs, dp, dR, NOISE, lag=lag)
+    p, R, _ = fuse_sequence(p_abs, R_abs, dp, dR, NOISE, lag=lag)
     absolute_error = np.median(np.linalg.norm(p_abs - positions, axis=1))
     fused_error = np.median(np.linalg.norm(p - positions, axis=1))
     assert absolute_error > 0.6
@@ -141,7 +142,7 @@ def test_a_gap_restarts_from_the_absolute_pose():
     dp[19] += 100.0  # a wrong link, but marked as no link: it must not be used
     connected = np.ones(39, bool)
     connected[19] = False
-    p, _ = fuse_sequence(p_abs, R_abs, dp, dR, NOISE, lag=0, connected=connected)
+    p, _, _ = fuse_sequence(p_abs, R_abs, dp, dR, NOISE, lag=0, connected=connected)
     # Causal, first frame after the gap: only its own APR fix is known.
     np.testing.assert_allclose(p[20], p_abs[20], atol=1e-3)
     assert np.linalg.norm(p - positions, axis=1).max() < 3.0
@@ -260,7 +261,9 @@ def test_fuse_runs_writes_artifacts_that_the_report_reads(tmp_path):
     report = build_report([tmp_path / "apr", tmp_path / "rpr", tmp_path / "fusion_ekf"], tmp_path / "report",
                           name="tiny")
     assert report["methods"]["fusion_ekf"]["overall"]["position_median_m"] == pytest.approx(metrics["position_median_m"])
-    assert "EKF fusion" in (tmp_path / "report" / "report.md").read_text()
+    report_text = (tmp_path / "report" / "report.md").read_text()
+    assert "EKF, lag 1" in report_text and "inside 95 %" in report_text
+    assert "position_coverage_95" in metrics and (tmp_path / "fusion_ekf" / "predictions" / "test_covariance.csv").is_file()
     # The noise model round-trips through the metrics file (--noise).
     assert NoiseModel.read(tmp_path / "fusion_ekf" / "metrics.json") == NOISE
     # The fused poses in the CSV are the truth within the filter's error.

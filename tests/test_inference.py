@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from vipr.data.datamodule import PoseDataModule
-from vipr.data.images import load_rgb
+from vipr.core.images import load_rgb
 from vipr.data.readers import read_sequences
 from vipr.core.errors import ConfigError
 from vipr.flow.settings import FlowSettings
@@ -19,7 +19,7 @@ from vipr.core.geometry import quaternion_normalize
 from vipr.inference import LATENCY_FRAMES, InputSettings, StreamingViPR
 from vipr.inference.predict import csv_text, output_format, stream_poses, tum_text
 from vipr.orchestration.commands import is_streaming_predict
-from vipr.data.images import decode_bgr, resized_rgb
+from vipr.core.images import decode_bgr, resized_rgb
 from vipr.inference.frames import folder_frames, folder_images, video_frames
 from vipr.inference.settings import input_settings
 from vipr.stages.apr import APRModule
@@ -125,7 +125,7 @@ def test_streaming_equals_the_window_computation(datamodule, stages, overlap):
 def test_streaming_with_a_longer_pe_context_equals_the_offline_context(datamodule, stages):
     """A PE over 5 frames: each streamed pose is the PE on the centre predictions of the 5 windows
     around it, gathered as the PE's DataModule gathers them for training and testing."""
-    from vipr.data.stage_inputs import WindowPredictions, context_rows, gather_context
+    from vipr.stages.pe_inputs import WindowPredictions, context_rows, gather_context
     from vipr.stages.pe import PEModule
 
     apr, rpr, _ = stages
@@ -158,14 +158,16 @@ def test_streaming_with_a_longer_pe_context_equals_the_offline_context(datamodul
         torch.testing.assert_close(pose.quaternion, expected[frame.index][1], rtol=1e-4, atol=1e-4)
 
 
-def quickstart_stages(tmp_path):
-    """Untrained APR, RPR and PE as the shipped quickstart configs build them, and their input settings."""
+def quickstart_stages(tmp_path, pe: str = "pe_votes"):
+    """Untrained APR, RPR and PE (the vote PE by default: the window PE with a long context) as the
+    shipped quickstart configs build them, and their input settings."""
     from vipr.orchestration.lightning_cli import run_lightning_cli
 
     configs = Path(__file__).parents[1] / "configs"
     clis = {stage: run_lightning_cli(["--config", str(configs / f"{stage}_quickstart.yaml"),
                                       "--trainer.default_root_dir", str(tmp_path / stage)], run=False)
-            for stage in ("apr", "rpr", "pe")}
+            for stage in ("apr", "rpr", pe)}
+    clis["pe"] = clis[pe]
     dataset = clis["apr"].datamodule.dataset
     settings = InputSettings(dataset.short_side, dataset.crop, clis["rpr"].datamodule.dataset.flow)
     return clis["apr"].model.eval(), clis["rpr"].model.eval(), clis["pe"].model.eval(), settings
@@ -173,8 +175,8 @@ def quickstart_stages(tmp_path):
 
 @torch.inference_mode()
 def test_streaming_at_the_quickstart_configuration_equals_window_by_window(synthetic_root, tmp_path):
-    """The shipped quickstart stages (ResNet-18 on whole frames, per-image normalisation, a PE over
-    31 windows' centre predictions): each streamed pose equals the pose computed with nothing
+    """The shipped quickstart stages (ResNet-18 on whole frames, per-image normalisation, the vote PE
+    over 31 windows' centre predictions): each streamed pose equals the pose computed with nothing
     reused, every one of its windows from its own four frames."""
     from vipr.inference.window import WindowViPR
 
@@ -337,7 +339,7 @@ def test_predict_command_writes_the_streaming_poses(datamodule, stages, syntheti
 
 @pytest.mark.parametrize("temporal", ["none", "lstm"])
 def test_heads_stage_is_the_apr_forward_after_the_encoder(temporal):
-    from vipr.inference.stages import EncoderStage, HeadsStage
+    from vipr.inference.deployable import DeployedEncoder, DeployedHeads
 
     torch.manual_seed(3)
     apr = APRModule(head_width=32, temporal=temporal, lstm_hidden=16).eval()
@@ -345,12 +347,12 @@ def test_heads_stage_is_the_apr_forward_after_the_encoder(temporal):
     apr.position_scale.fill_(2.5)
     images = torch.rand(2, 3, 3, 32, 32)
     with torch.inference_mode():
-        features = EncoderStage(apr)(images.flatten(0, 1)).view(2, 3, -1)
-        for got, expected in zip(HeadsStage(apr)(features), apr(images)):
+        features = DeployedEncoder(apr)(images.flatten(0, 1)).view(2, 3, -1)
+        for got, expected in zip(DeployedHeads(apr)(features), apr(images)):
             torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
         # One window position alone (what streaming with a longer PE context runs) is that slice.
         for index in range(3):
-            for got, expected in zip(HeadsStage(apr).at(features, index), apr(images)):
+            for got, expected in zip(DeployedHeads(apr).at(features, index), apr(images)):
                 torch.testing.assert_close(got, expected[:, index], rtol=1e-5, atol=1e-5)
 
 

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import pytest
 import numpy as np
 from lightning.pytorch.loggers import CSVLogger, WandbLogger
 
@@ -58,7 +59,7 @@ def test_the_pipelines_report_is_logged_to_an_offline_wandb_run(tmp_path):
         cv2.imwrite(str(out / f"{name}.png"), np.full((16, 24, 3), 100, np.uint8))
     report = {"dataset": "tiny", "improvement_percent": 12.5,
               "methods": {"apr": {"overall": {"position_median_m": 1.25, "orientation_median_deg": 9.0}},
-                          "vipr": {"overall": {"position_median_m": 1.0937, "orientation_median_deg": 8.0}}}}
+                          "vipr_paper": {"overall": {"position_median_m": 1.0937, "orientation_median_deg": 8.0}}}}
     script = ("import json, sys; from pathlib import Path; from vipr.orchestration.loggers import log_report_run; "
               "print(log_report_run(Path(sys.argv[1]), json.loads(sys.argv[2]), 'tiny'))")
     done = subprocess.run([sys.executable, "-c", script, str(out), json.dumps(report)],
@@ -72,10 +73,11 @@ def test_the_pipelines_report_is_logged_to_an_offline_wandb_run(tmp_path):
     assert b"report" in data and b"1.0937" in data and b"improvement_percent" in data
 
 
+@pytest.mark.slow
 def test_every_pipeline_stage_logs_to_a_wandb_run_of_its_own(synthetic_root, tmp_path):
     # The stages run in the pipeline's one process: each stage's run must end before the next
     # starts, or Lightning's WandbLogger logs the next stage into it.
-    from test_pe import write_pipeline
+    from pipelines import write_pipeline
 
     config = write_pipeline(tmp_path, synthetic_root, tmp_path / "runs", stages=("apr", "rpr"))
     done = subprocess.run([sys.executable, "-m", "vipr", "pipeline", "--config", str(config)],

@@ -8,7 +8,7 @@ import torch
 import yaml
 
 from vipr.core.geometry import quaternion_normalize
-from vipr.data import stage_inputs as pe_inputs
+from vipr.stages import pe_inputs
 from vipr.data.input_noise import InputNoise, calibrate
 from vipr.nets.apr import AbsolutePoseNet
 from vipr.nets.e2e import EndToEndPoseNet
@@ -16,40 +16,7 @@ from vipr.nets.rpr import RelativePoseNet
 from vipr.orchestration.cli import main
 from vipr.stages.pe import PEModule
 
-CONFIGS = Path(__file__).parents[1] / "configs"
-DEBUG = CONFIGS / "overlays" / "debug.yaml"
-STAGES = ("apr", "rpr", "pe", "pe_no_remedy", "e2e")
-
-
-def write_pipeline(folder: Path, root: Path, out: Path, *, stages=STAGES, extra: dict | None = None) -> Path:
-    """A pipeline on ``root`` whose stages run the quickstart configs with the debug overlay."""
-    arguments = {stage: [] for stage in stages}
-    arguments["pe"] = arguments.get("pe", []) + ["--trainer.max_epochs", "3"]
-    if "pe_no_remedy" in stages:
-        arguments["pe_no_remedy"] += ["--data.init_args.remedy", "none"]
-    for stage, more in (extra or {}).items():
-        arguments[stage] += more
-    plan = {stage: {"configs": [str(CONFIGS / (stage.split("_no_")[0] + "_quickstart.yaml")), str(DEBUG)],
-                    "arguments": arguments[stage]} for stage in stages}
-    plan["fusion_ekf"] = True
-    (folder / "stages.yaml").write_text(yaml.safe_dump(plan))
-    config = folder / "tiny.yaml"
-    # The quickstart dataset section on the tiny data, with a longer held-out tail than the default,
-    # so that the fusion's noise estimate has windows.
-    dataset = {**yaml.safe_load((CONFIGS / "datasets" / "quickstart.yaml").read_text()), "root": str(root),
-               "num_workers": 0, "holdout_fraction": 0.2}
-    config.write_text(yaml.safe_dump({"name": "tiny", "out": str(out), "dataset": dataset, "stages": "stages.yaml"}))
-    return config
-
-
-@pytest.fixture(scope="module")
-def pipeline_run(synthetic_root, tmp_path_factory):
-    """The quickstart pipeline on the tiny data, every stage with the debug overlay."""
-    folder = tmp_path_factory.mktemp("pipeline")
-    out = folder / "runs"
-    config = write_pipeline(folder, synthetic_root, out)
-    assert main(["pipeline", "--config", str(config)]) == 0
-    return config, out
+from pipelines import CONFIGS, DEBUG, FUSION, STAGES, TAGS, write_pipeline
 
 
 def test_pipeline_writes_the_report_and_every_stage(pipeline_run):
@@ -57,16 +24,17 @@ def test_pipeline_writes_the_report_and_every_stage(pipeline_run):
     for stage in STAGES:
         assert (out / stage / "done.json").is_file()
         checkpoint = torch.load(out / stage / "checkpoints" / "last.ckpt", weights_only=True)
-        assert checkpoint["vipr_stage"] == stage.split("_no_")[0]
+        assert checkpoint["vipr_stage"] == TAGS.get(stage, stage)
     report = json.loads((out / "report.json").read_text())
-    assert set(report["methods"]) == {"apr", "vipr", "vipr_no_remedy", "e2e", "fusion_ekf"}
-    assert (out / "fusion_ekf" / "done.json").is_file()
+    assert set(report["methods"]) == {"apr", "vipr_paper", "pe_online", "pe_votes", "e2e", *FUSION}
+    for name in FUSION:
+        assert (out / name / "done.json").is_file()
     for method in report["methods"].values():
         assert method["overall"]["position_median_m"] >= 0 and method["sequences"]
-    apr, vipr = (report["methods"][name]["overall"]["position_median_m"] for name in ("apr", "vipr"))
+    apr, vipr = (report["methods"][name]["overall"]["position_median_m"] for name in ("apr", "vipr_paper"))
     assert report["improvement_percent"] == pytest.approx(100 * (apr - vipr) / apr)
     markdown = (out / "report.md").read_text()
-    assert "APR-only" in markdown and "ViPR" in markdown and "improvement" in markdown
+    assert "APR-only" in markdown and "ViPR (paper)" in markdown and "improvement" in markdown
     for plot in ("trajectories.png", "rpr_displacements.png", "error_cdf.png", "error_over_time.png"):
         assert (out / plot).read_bytes()[:4] == b"\x89PNG"
 
@@ -86,7 +54,7 @@ def test_tum_files_are_xyzw_and_match_the_ground_truth(pipeline_run, synthetic_r
     xyzw = torch.tensor([float(v) for v in gt[4:]], dtype=torch.float64)
     assert abs(float(torch.dot(xyzw, torch.cat([q[1:], q[:1]])))) == pytest.approx(1.0, abs=1e-5)
     methods = {path.name.split("_", 2)[-1] for path in (out / "trajectories").glob("*.tum")}
-    assert {"apr.tum", "vipr.tum", "gt.tum"} <= methods
+    assert {"apr.tum", "vipr_paper.tum", "pe_online.tum", "gt.tum"} <= methods
 
 
 def test_rerun_skips_finished_stages_and_resumes_an_interrupted_one(pipeline_run, capsys, monkeypatch):
@@ -109,7 +77,7 @@ def test_report_command_rebuilds_the_table(pipeline_run, tmp_path, capsys):
     _, out = pipeline_run
     assert main(["report", str(out / "apr"), str(out / "pe"), str(out / "rpr"), "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
-    assert set(report["methods"]) == {"apr", "vipr"} and "rpr" in report["relative"]
+    assert set(report["methods"]) == {"apr", "vipr_paper"} and "rpr" in report["relative"]
     assert "APR-only" in capsys.readouterr().out
 
 
@@ -207,14 +175,15 @@ def test_pipeline_config_errors_name_the_key(tmp_path, capsys):
     assert "stage pe needs the stages apr and rpr" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_pipeline_over_seeds_reports_mean_and_sd(synthetic_root, tmp_path):
     """--seeds runs the plan once per training seed on the same data, each seed its own weights."""
     out = tmp_path / "runs"
-    config = write_pipeline(tmp_path, synthetic_root, out, stages=("apr", "rpr", "pe"))
+    config = write_pipeline(tmp_path, synthetic_root, out, stages=("apr", "rpr", "pe"), fusion=("fusion_ekf",))
     assert main(["pipeline", "--config", str(config), "--seeds", "[3, 4]"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["seeds"] == [3, 4]
-    assert set(report["methods"]) == {"apr", "vipr", "fusion_ekf"}
+    assert set(report["methods"]) == {"apr", "vipr_paper", "fusion_ekf"}
     per_seed = [json.loads((out / f"seed-{seed}" / "report.json").read_text()) for seed in (3, 4)]
     values = [run["methods"]["apr"]["overall"]["position_median_m"] for run in per_seed]
     assert report["methods"]["apr"]["position_median_m"]["values"] == pytest.approx(values)

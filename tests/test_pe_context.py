@@ -11,7 +11,7 @@ from vipr.core.errors import ConfigError
 from vipr.core.geometry import orientation_error_deg, quaternion_normalize, relative_pose
 from vipr.data.datamodule import WINDOW_SIZE, split_holdout
 from vipr.data.records import Sequence
-from vipr.data.stage_inputs import WindowPredictions, context_rows, gather_context
+from vipr.stages.pe_inputs import WindowPredictions, context_rows, gather_context
 from vipr.nets.pe import relative_pose_votes
 from vipr.runs.report import seed_report
 from vipr.stages.pe import PEModule
@@ -125,11 +125,11 @@ def test_seed_report_gives_mean_sd_and_the_seeds_that_improved(tmp_path):
     def report(apr, vipr, degrees):
         return {"dataset": "tiny", "improvement_percent": 100 * (apr - vipr) / apr,
                 "methods": {"apr": {"overall": {"position_median_m": apr, "orientation_median_deg": degrees}},
-                            "vipr": {"overall": {"position_median_m": vipr, "orientation_median_deg": degrees - 1}}}}
+                            "vipr_paper": {"overall": {"position_median_m": vipr, "orientation_median_deg": degrees - 1}}}}
 
     result = seed_report({0: report(1.0, 0.8, 5.0), 1: report(1.0, 1.1, 6.0), 2: report(2.0, 1.0, 7.0)}, tmp_path)
     assert result["methods"]["apr"]["position_median_m"]["mean"] == pytest.approx(4 / 3)
-    assert result["methods"]["vipr"]["orientation_median_deg"]["sd"] == pytest.approx(1.0)
+    assert result["methods"]["vipr_paper"]["orientation_median_deg"]["sd"] == pytest.approx(1.0)
     assert result["improvement_percent"]["values"] == pytest.approx([20.0, -10.0, 50.0])
     assert result["improved"] == 2
     assert json.loads((tmp_path / "report.json").read_text())["seeds"] == [0, 1, 2]
@@ -141,7 +141,7 @@ def test_each_frame_is_encoded_once_and_gives_the_windows_poses(synthetic_root, 
     """The PE's inputs from an APR without a temporal model: every frame through the encoder once,
     the same poses as the APR run on each window."""
     from datasets import pose_datamodule
-    from vipr.data.stage_inputs import compute_window_predictions
+    from vipr.stages.pe_inputs import compute_window_predictions
     from vipr.flow.settings import FlowSettings
     from vipr.stages.apr import APRModule
     from vipr.stages.rpr import RPRModule
@@ -190,7 +190,7 @@ def test_timestamps_decide_frame_gaps_where_a_stream_has_them(tmp_path):
     assert len(backwards) == 1 and "does not follow" in backwards[0]
 
 
-def test_the_paper_pipeline_reports_the_papers_pe_as_vipr_and_the_projects_beside_it():
+def test_the_paper_pipeline_reports_the_papers_pe_as_vipr_paper_and_the_projects_beside_it():
     import yaml
     from pathlib import Path
 
@@ -198,8 +198,18 @@ def test_the_paper_pipeline_reports_the_papers_pe_as_vipr_and_the_projects_besid
     paper = yaml.safe_load((configs / "pe_industry3.yaml").read_text())
     assert paper["model"]["init_args"]["residual"] is False and paper["data"]["init_args"]["remedy"] == "none"
     plan = yaml.safe_load((configs / "pipelines" / "industry3.yaml").read_text())
-    assert plan["pe"]["arguments"][-1] == "vipr" and plan["pe_project"]["arguments"][-1] == "vipr_project"
-    assert PEModule(method="vipr_project").method == "vipr_project"
+    assert "arguments" not in plan["pe"] and plan["pe_project"]["arguments"][1] == "true"
+    # The method names follow from the settings: the paper's PE, the paper's inputs with the
+    # project's residual, and the vote PE (with and without the remedy).
+    names = []
+    for module, remedy in ((PEModule(residual=False), "none"), (PEModule(residual=True), "augmented"),
+                           (PEModule(inputs="relative", context=5), "augmented"),
+                           (PEModule(inputs="relative", context=5), "none")):
+        module._inputs_settings = lambda remedy=remedy: {"remedy": remedy}
+        names.append(module.method)
+    assert names == ["vipr_paper", "vipr_project", "pe_votes", "pe_votes_no_remedy"]
+    assert PEModule(method="mine").method == "mine"
+    assert PEModule(inputs="relative", context=31).lookahead_frames == 17 and PEModule().lookahead_frames == 2
 
 
 def test_a_data_error_before_training_leaves_no_run_folder(tmp_path, capsys):

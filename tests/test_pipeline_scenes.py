@@ -1,8 +1,9 @@
 """`vipr pipeline --config configs/7scenes.yaml`: one model per scene, a report with a row per scene.
 
 The data is the tiny synthetic warehouse rewritten in the released 7-Scenes layout: two scene
-folders, 640×480 colour frames, no intrinsics file, comment lines in the split files and the
-released 65535 depth holes. The APR's ImageNet GoogLeNet comes through torchvision's weight enum
+folders, colour frames in the released 4:3 shape (at 160×120 rather than 640×480, and the
+pipeline's 256/224 resize and crop scaled to 64/56 with them, so that the sixteen runs stay
+small), no intrinsics file, comment lines in the split files and the released 65535 depth holes. The APR's ImageNet GoogLeNet comes through torchvision's weight enum
 from the torch hub cache tests/conftest.py pre-seeds.
 """
 
@@ -23,6 +24,10 @@ from vipr.orchestration.cli import main
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 SCENES = ("chess", "fire")
+SIZE = (160, 120)
+# The 7-Scenes dataset section's resize and crop (256, 224), scaled down with the frames.
+SMALL = ["--dataset.short_side", "64", "--dataset.crop", "56",
+         "--dataset.flow.short_side", "64", "--dataset.flow.crop", "56"]
 
 
 def released_layout(synthetic: Path, out: Path) -> Path:
@@ -37,10 +42,10 @@ def released_layout(synthetic: Path, out: Path) -> Path:
                 if frames is not None and int(path.name.split(".")[0].split("-")[1]) >= frames:
                     continue
                 if path.name.endswith(".color.png"):
-                    image = cv2.resize(cv2.imread(str(path)), (640, 480), interpolation=cv2.INTER_LINEAR)
+                    image = cv2.resize(cv2.imread(str(path)), SIZE, interpolation=cv2.INTER_LINEAR)
                     cv2.imwrite(str(target / sequence.name / path.name), image)
                 elif path.name.endswith(".depth.png"):
-                    depth = cv2.resize(cv2.imread(str(path), cv2.IMREAD_UNCHANGED), (640, 480),
+                    depth = cv2.resize(cv2.imread(str(path), cv2.IMREAD_UNCHANGED), SIZE,
                                        interpolation=cv2.INTER_NEAREST)
                     depth[:40, :40] = 65535  # the released data marks missing depth so
                     cv2.imwrite(str(target / sequence.name / path.name), depth.astype(np.uint16))
@@ -63,11 +68,12 @@ def scenes_run(synthetic_root, tmp_path_factory):
                    "--data.scenes", "[chess, fire]", "--out", str(out), "--flow.backend", "dis",
                    "--overlay", str(CONFIGS / "overlays" / "debug.yaml"),
                    # 40 frames a sequence: the EKF's noise estimate needs a few held-out windows.
-                   "--dataset.holdout_fraction", "0.3"])
+                   "--dataset.holdout_fraction", "0.3", *SMALL])
     assert status == 0
     return root, out, time.monotonic() - started
 
 
+@pytest.mark.slow
 def test_every_stage_runs_per_scene_and_the_report_has_a_row_per_scene(scenes_run):
     _, out, _ = scenes_run
     for scene in SCENES:
@@ -79,7 +85,7 @@ def test_every_stage_runs_per_scene_and_the_report_has_a_row_per_scene(scenes_ru
         assert all(name.startswith(scene) for name in metrics["sequences"])
     report = json.loads((out / "report.json").read_text())
     assert report["rows"] == "scene" and report["scenes"] == list(SCENES)
-    assert {"posenet", "apr", "apr_lstm", "vipr", "vipr_project", "e2e", "fusion_ekf"} <= set(report["methods"])
+    assert {"posenet", "apr", "apr_lstm", "vipr_paper", "vipr_project", "e2e", "fusion_ekf"} <= set(report["methods"])
     for method in report["methods"].values():
         assert set(method["sequences"]) == set(SCENES)
         # ∅ total: the mean of the scenes' medians; the pooled row has every scene's test frames.
@@ -87,7 +93,7 @@ def test_every_stage_runs_per_scene_and_the_report_has_a_row_per_scene(scenes_ru
             statistics.fmean(method["sequences"][scene]["position_median_m"] for scene in SCENES))
         assert method["overall"]["frames"] == sum(method["sequences"][scene]["frames"] for scene in SCENES)
         assert set(method["overall"]["recall"]) == {"0.05m_5deg", "0.25m_2deg", "0.5m_5deg", "5m_10deg"}
-    apr, vipr = report["methods"]["apr"]["sequences"], report["methods"]["vipr"]["sequences"]
+    apr, vipr = report["methods"]["apr"]["sequences"], report["methods"]["vipr_paper"]["sequences"]
     gains = [100 * (apr[s]["position_median_m"] - vipr[s]["position_median_m"]) / apr[s]["position_median_m"]
              for s in SCENES]
     assert report["improvement_percent"] == pytest.approx(statistics.fmean(gains))
@@ -113,7 +119,8 @@ def test_a_rerun_skips_every_finished_scene(scenes_run, capsys):
     before = (out / "report.json").read_text()
     assert main(["pipeline", "--config", str(CONFIGS / "7scenes.yaml"), "--data.root", str(root),
                  "--data.scenes", "[chess, fire]", "--out", str(out), "--flow.backend", "dis",
-                 "--overlay", str(CONFIGS / "overlays" / "debug.yaml"), "--dataset.holdout_fraction", "0.3"]) == 0
+                 "--overlay", str(CONFIGS / "overlays" / "debug.yaml"), "--dataset.holdout_fraction", "0.3",
+                 *SMALL]) == 0
     printed = capsys.readouterr().out
     assert printed.count("finished earlier, skipped") == 16
     assert json.loads((out / "report.json").read_text())["methods"] == json.loads(before)["methods"]

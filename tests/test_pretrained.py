@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import hashlib
-import http.server
-import threading
 import time
-from functools import partial
 from pathlib import Path
 
 import pytest
 import torch
 import torchvision
+from helpers import files_of, loopback_server
 
 from vipr.core.errors import ConfigError
 from vipr.core.weights import FROM_CHECKPOINT, fetch_to_hub_cache, hub_cache_file
@@ -43,21 +41,13 @@ def test_a_from_scratch_encoder_slower_than_the_heads_is_refused():
     APRModule(backbone="resnet18", head_width=8, learning_rate=1e-4, backbone_learning_rate=1e-4)
 
 
-class Files(http.server.SimpleHTTPRequestHandler):
-    def log_message(self, *args):
-        pass
-
-
 @pytest.fixture
 def server(tmp_path):
     """A loopback HTTP server over tmp_path/served."""
     root = tmp_path / "served"
     root.mkdir()
-    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), partial(Files, directory=str(root)))
-    thread = threading.Thread(target=httpd.serve_forever, daemon=True)
-    thread.start()
-    yield root, f"http://127.0.0.1:{httpd.server_address[1]}"
-    httpd.shutdown()
+    with loopback_server(files_of(root)) as url:
+        yield root, url
 
 
 def published(root: Path, stem: str, content: bytes, digest: str | None = None) -> str:

@@ -24,6 +24,7 @@ from datasets import (
     write_industry_csv,
     write_seven_scenes,
 )
+from helpers import data_error
 from vipr.data import FORMATS, Intrinsics, make_windows, read_depth, read_sequences
 from vipr.data.cambridge import read_cambridge
 from vipr.data.industry_csv import read_industry_csv
@@ -32,16 +33,6 @@ from vipr.core.errors import DataError
 from vipr.core.geometry import quaternion_to_matrix
 
 HALF = math.sqrt(0.5)
-
-
-def data_error(call, *fragments: str) -> str:
-    """Run ``call``, expect a DataError whose message contains every fragment; return the message."""
-    with pytest.raises(DataError) as caught:
-        call()
-    message = str(caught.value)
-    for fragment in fragments:
-        assert fragment in message, f"{fragment!r} not in {message!r}"
-    return message
 
 
 def as_tensor(matrices: list[np.ndarray]) -> torch.Tensor:

@@ -147,3 +147,20 @@ def test_network_backend_fills_the_cache_in_setup(synthetic_root, tmp_path, monk
     with record_image_opens(monkeypatch) as opened:
         batch = next(iter(datamodule.train_dataloader()))
     assert opened == [] and batch["zones"].shape == (8, 3, 512)
+
+
+def test_the_rpr_has_the_papers_parameter_count_up_to_pytorchs_second_lstm_bias_and_the_head():
+    """215,687 against the paper's 214,605 (docs/training.md, "RPR"): a Keras-counted 3×LSTM(64) over
+    the 512 zone features is 213,760 with one bias vector per layer, and the paper's 845 more are one
+    dense layer of 13 outputs; PyTorch's LSTM has two bias vectors (b_ih, b_hh: 3 × 256 more) and
+    vipr's head is Dense(16) + Dense(7) (1,159 against 845)."""
+    from vipr.stages.rpr import RPRModule
+
+    network = RPRModule().network
+    lstm = sum(parameter.numel() for name, parameter in network.named_parameters() if name.startswith("lstm."))
+    head = sum(parameter.numel() for name, parameter in network.named_parameters() if name.startswith("head."))
+    keras_lstm = 4 * 64 * (512 + 64 + 1) + 2 * 4 * 64 * (64 + 64 + 1)
+    assert lstm == keras_lstm + 3 * 4 * 64
+    assert head == 64 * 16 + 16 + 16 * 7 + 7
+    assert lstm + head == sum(parameter.numel() for parameter in network.parameters()) == 215_687
+    assert 215_687 - 214_605 == 3 * 4 * 64 + head - (64 * 13 + 13)

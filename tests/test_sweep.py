@@ -120,6 +120,7 @@ def test_slurm_array_script_maps_each_task_to_its_point(tmp_path, capsys):
     assert task(2).returncode == 0 and "--model.init_args.beta=100" in (tmp_path / "srun.log").read_text()
 
 
+@pytest.mark.slow
 def test_local_sweep_runs_each_point_skips_finished_and_reports(synthetic_root, tmp_path, capsys):
     path = write_sweep(
         tmp_path / "sweep_tiny.yaml", grid={"model.init_args.beta": [1, 100]},

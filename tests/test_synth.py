@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 
 from vipr.core.camera import backproject, transform_points, warp
-from vipr.data.records import Intrinsics
+from vipr.core.camera import Intrinsics
 from vipr.core.errors import ViprError
 from vipr.core.geometry import is_rotation_matrix
 from vipr.synth import (
@@ -275,7 +275,7 @@ def test_failure_leaves_no_output(tmp_path: Path, monkeypatch):
     assert list(out.parent.iterdir()) == []
 
 
-def test_refuses_non_empty_output_unless_overwrite(tmp_path: Path):
+def test_refuses_non_empty_output_unless_overwrite(tmp_path: Path, monkeypatch):
     out = tmp_path / "existing"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
@@ -284,9 +284,21 @@ def test_refuses_non_empty_output_unless_overwrite(tmp_path: Path):
         synth(preset="quickstart", out=str(out), **tiny)
     assert str(out) in str(error.value)
     assert (out / "keep.txt").read_text() == "mine"
-    synth(preset="quickstart", out=str(out), overwrite=True, **tiny)
-    assert not (out / "keep.txt").exists() and (out / "synth.json").exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["existing"]
+    # overwrite replaces only a dataset vipr synth wrote: not a folder of the user's ...
+    with pytest.raises(ViprError, match="holds no synth.json"):
+        synth(preset="quickstart", out=str(out), overwrite=True, **tiny)
+    assert (out / "keep.txt").read_text() == "mine"
+    # ... nor the working directory an empty --out names.
+    monkeypatch.chdir(out)
+    with pytest.raises(ViprError, match="holds no synth.json"):
+        synth(preset="quickstart", out="", overwrite=True, **tiny)
+    assert (out / "keep.txt").read_text() == "mine"
+    generated = tmp_path / "generated"
+    synth(preset="quickstart", out=str(generated), **tiny)
+    (generated / "extra.txt").write_text("old")
+    synth(preset="quickstart", out=str(generated), overwrite=True, **tiny)
+    assert not (generated / "extra.txt").exists() and (generated / "synth.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["existing", "generated"]
     # An existing empty folder is fine without overwrite.
     empty = tmp_path / "empty"
     empty.mkdir()

@@ -26,7 +26,7 @@ def methods_from(rows: dict[str, tuple[float, float]]) -> dict:
         return {"sequences": sequences, "mean_of_rows": mean,
                 "overall": {"position_median_m": 0.5 + index, "orientation_median_deg": 9.0}}
 
-    return {"apr": method(0), "vipr": method(1)}
+    return {"apr": method(0), "vipr_paper": method(1)}
 
 
 def test_the_total_improvement_is_the_mean_of_the_rows_improvements():
@@ -40,7 +40,7 @@ def test_the_total_improvement_is_the_mean_of_the_rows_improvements():
 def test_the_mean_row_is_the_mean_of_the_rows_medians_as_the_paper_prints_it():
     methods = methods_from({name: (apr, vipr) for name, (apr, vipr, _) in SCENES.items()})
     assert round(methods["apr"]["mean_of_rows"]["position_median_m"], 2) == 0.33  # paper: ∅ APR-only 0.33
-    assert round(methods["vipr"]["mean_of_rows"]["position_median_m"], 2) == 0.32  # paper: ∅ ViPR 0.32
+    assert round(methods["vipr_paper"]["mean_of_rows"]["position_median_m"], 2) == 0.32  # paper: ∅ ViPR 0.32
     report = {"dataset": "7-Scenes", "methods": methods, "improvement_percent": improvement(methods)}
     table = markdown(report)
     total = next(line for line in table.splitlines() if line.startswith("| **∅ total**"))

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 from datasets import known_poses, pose_datamodule, quaternion_of, write_image
+from helpers import data_error
 
 from vipr.core.errors import DataError
 from vipr.core.geometry import quaternion_to_matrix
@@ -69,15 +70,6 @@ def assert_poses(sequence, matrices: list[np.ndarray]) -> None:
     torch.testing.assert_close(sequence.quaternions,
                                torch.tensor(np.stack([quaternion_of(m) for m in matrices])), atol=1e-9, rtol=0)
     assert bool((sequence.quaternions[:, 0] >= 0).all())
-
-
-def data_error(call, *fragments: str) -> str:
-    with pytest.raises(DataError) as caught:
-        call()
-    message = str(caught.value)
-    for fragment in fragments:
-        assert fragment in message, f"{fragment!r} not in {message!r}"
-    return message
 
 
 # --- poses and matching ------------------------------------------------------------------------

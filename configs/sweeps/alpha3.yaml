@@ -1,4 +1,4 @@
-# Grid search over α₃, the PE's position weight (paper §3.3), on the quickstart PE config.
+# Grid search over α₃, the PE's position weight (paper §3.3), on the paper's PE (configs/pe_quickstart.yaml).
 #   vipr sweep --config configs/sweeps/alpha3.yaml --launcher local --out runs/sweep-alpha3
 #   vipr sweep --report runs/sweep-alpha3
 # The PE reads the APR and RPR checkpoints that pe_quickstart.yaml names: train those first.

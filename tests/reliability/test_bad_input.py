@@ -40,7 +40,21 @@ CASES = [
     ("a tensor, not a checkpoint", lambda t: ["--ckpt_path", str(t / "tensor.ckpt")], "tensor.ckpt: not a Lightning checkpoint"),
     ("a stageless checkpoint", lambda t: ["--ckpt_path", str(t / "plain.ckpt")],
      "plain.ckpt: a checkpoint of no vipr stage, expected one of the rpr stage"),
-    ("value refused by the data module", lambda t: ["--dataset.holdout_fraction", "1.5"], "dataset.holdout_fraction must be in [0, 1), got 1.5"),
+    ("fraction out of range", lambda t: ["--dataset.holdout_fraction", "1.5"],
+     "dataset.holdout_fraction: 1.5 is out of range; expected a finite number in [0, 1)"),
+    ("negative batch size", lambda t: ["--data.batch_size", "-1"],
+     "data.batch_size: -1 is out of range; expected an integer in [1, 1048576]"),
+    ("negative epochs", lambda t: ["--trainer.max_epochs", "-3"],
+     "trainer.max_epochs: -3 is out of range; expected an integer ≥ -1"),
+    ("zero image size", lambda t: ["--dataset.short_side", "0"],
+     "dataset.short_side: 0 is out of range; expected an integer in [1, 16384]"),
+    ("crop larger than the image", lambda t: ["--dataset.short_side", "32", "--dataset.crop", "40"],
+     "dataset.crop: 40 is larger than the image it is cut from (dataset.short_side 32)"),
+    ("infinite learning rate", lambda t: ["--model.learning_rate", "inf"], 'Parser key "learning_rate"'),
+    ("negative loss weight", lambda t: ["--model.beta", "-2"], "model.beta: -2.0 is out of range"),
+    ("seed out of range", lambda t: ["--seed_everything", "-1"], "seed_everything: -1 is out of range"),
+    ("a combination Lightning refuses", lambda t: ["--trainer.val_check_interval", "1000"],
+     "trainer: `val_check_interval` (1000) must be less than or equal to the number of the training batches"),
 ]
 
 

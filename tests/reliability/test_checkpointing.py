@@ -9,7 +9,8 @@ import pytest
 import torch
 from lightning.pytorch.trainer.connectors.checkpoint_connector import _CheckpointConnector
 
-from vipr.orchestration.checkpoint_io import TEMP_STEM, AtomicCheckpointIO, NonFiniteError, backup_path, clean_temp_files
+from vipr.core.errors import NonFiniteError
+from vipr.orchestration.checkpoint_io import TEMP_STEM, AtomicCheckpointIO, backup_path, clean_temp_files
 from vipr.core.errors import ConfigError
 
 

@@ -68,6 +68,20 @@ class RankPause(Callback):
             time.sleep(0.02)
 
 
+class SanityPause(Callback):
+    """At the start of the sanity check, before any training step: each rank writes its pid to
+    ``<folder>/ready-<rank>``, then waits (≤ 120 s) until ``<folder>/go`` exists."""
+
+    def __init__(self, folder: str):
+        self.folder = Path(folder)
+
+    def on_sanity_check_start(self, trainer, pl_module):
+        (self.folder / f"ready-{trainer.global_rank}").write_text(str(os.getpid()))
+        deadline = time.monotonic() + 120
+        while not (self.folder / "go").exists() and time.monotonic() < deadline:
+            time.sleep(0.02)
+
+
 def overlay(path: Path, *callbacks: tuple[str, dict]) -> Path:
     entries = [{"class_path": f"test_ddp_resume.{name}", "init_args": args} for name, args in callbacks]
     path.write_text(yaml.safe_dump({"trainer": {"callbacks": entries}}))
@@ -186,6 +200,7 @@ def check_stopped_mid_epoch(run: Path, folder: Path, steps: dict[int, list[dict]
     return checkpoint["global_step"]
 
 
+@pytest.mark.slow
 def test_ddp_fit_stopped_mid_epoch_by_sigterm_to_all_ranks_resumes_with_the_same_losses(synthetic_root, tmp_path,
                                                                                         reference):
     steps, final, cache = reference
@@ -211,6 +226,7 @@ def test_ddp_fit_stopped_mid_epoch_by_sigterm_to_all_ranks_resumes_with_the_same
     assert different == []
 
 
+@pytest.mark.slow
 def test_sigterm_to_rank_0_alone_stops_both_ranks_after_the_same_step(synthetic_root, tmp_path, reference):
     # `kill` of the launcher, `timeout` or a container stop signal rank 0 only: rank 1 stops
     # with it, in the same step, by the ranks' common decision (vipr.callbacks.ResumeCheckpoint).
@@ -221,3 +237,22 @@ def test_sigterm_to_rank_0_alone_stops_both_ranks_after_the_same_step(synthetic_
     stopped = check_stopped_mid_epoch(run, tmp_path / "interrupted", steps)
     # Both ranks print it (rank 1 shares rank 0's stderr).
     assert stderr.count(f"vipr: stopped by SIGTERM at epoch {STOP_AT[0]}, step {stopped}") == 2, stderr[-3000:]
+
+
+@pytest.mark.slow
+def test_sigterm_before_the_first_step_goes_through_our_handler(synthetic_root, tmp_path, reference):
+    # A preemption during the set-up's sanity check: both ranks note it (no collective inside a
+    # signal handler, no deadlock), take the first step together, save it and stop.
+    _, _, cache = reference
+    run, folder = tmp_path / "run", tmp_path / "early"
+    folder.mkdir()
+    log = folder / "stderr.txt"
+    process = start(fit_command(synthetic_root, run, cache, "--config", str(overlay(
+        folder / "callbacks.yaml", ("SanityPause", {"folder": str(folder)})))), log)
+    wait_until_paused(process, [folder / f"ready-{rank}" for rank in (0, 1)], log)
+    os.killpg(process.pid, signal.SIGTERM)
+    (folder / "go").touch()
+    stderr = finish(process, log)
+    assert process.returncode == 128 + signal.SIGTERM and "Traceback" not in stderr, stderr[-3000:]
+    assert stderr.count("vipr: stopped by SIGTERM at epoch 0, step 1") == 2, stderr[-3000:]
+    assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 1

@@ -91,6 +91,7 @@ def resume_and_compare(root: Path, run: Path, tmp_path: Path, reference) -> int:
     return start_step
 
 
+@pytest.mark.slow
 def test_rpr_fit_killed_in_epoch_4_of_40_resumes_in_epoch_4(synthetic_root, tmp_path):
     run = tmp_path / "run"
     # SIGKILL after the first step of epoch 4 (0-based): four epochs are done and nothing ran on.
@@ -144,6 +145,7 @@ def test_sigterm_during_validation_writes_a_checkpoint_and_the_run_resumes_exact
     resume_and_compare(synthetic_root, run, tmp_path, reference)
 
 
+@pytest.mark.slow
 def test_a_pipeline_killed_in_its_apr_stage_resumes_that_stage(synthetic_root, tmp_path):
     out = tmp_path / "runs"
     gate = callbacks_overlay(tmp_path / "gate.yaml", ("StepRecorder", {"path": str(tmp_path / "apr.jsonl")}),

@@ -36,6 +36,27 @@ def checkpoints_on_disk(run: Path) -> list[Path]:
             and (path.suffix == ".ckpt" or path.name.endswith(".ckpt" + BACKUP_SUFFIX))]
 
 
+def _published(folder: Path) -> tuple[int, int] | None:
+    """Which ``last.ckpt`` is published (inode and mtime; None while there is none): a save replaces it."""
+    try:
+        stat = (folder / "last.ckpt").stat()
+    except FileNotFoundError:
+        return None
+    return stat.st_ino, stat.st_mtime_ns
+
+
+def _fresh_temps(folder: Path, since: float) -> list[Path]:
+    """Temp files a writer started after ``since`` (older ones are leftovers of earlier kills)."""
+    found = []
+    for path in folder.glob(TEMP_STEM + "*"):
+        try:
+            if path.stat().st_mtime >= since - 1:
+                found.append(path)
+        except FileNotFoundError:  # published or removed meanwhile
+            pass
+    return found
+
+
 def kill_fuzz(tmp_path: Path, kills: int, seed: int) -> dict:
     run = tmp_path / "run"
     config = tiny_config(tmp_path / "tiny.yaml", run, width=256)
@@ -44,25 +65,35 @@ def kill_fuzz(tmp_path: Path, kills: int, seed: int) -> dict:
     context = multiprocessing.get_context("fork")
     chooser = random.Random(seed)
     counts = {"kills": 0, "during_write": 0, "checkpoints_loaded": 0, "steps_before_last_run": 0}
+    folder = run / "checkpoints"
     while counts["kills"] < kills:
+        started = time.time()
+        published = _published(folder)
         child = context.Process(target=_fit, args=(args,))
         child.start()
-        folder = run / "checkpoints"
-        if counts["kills"] % 3 == 2:
-            # Aim at a write: kill the moment a temp file appears (or after 5 s).
-            deadline = time.monotonic() + 5
-            while not list(folder.glob(TEMP_STEM + "*")) and time.monotonic() < deadline and child.is_alive():
-                time.sleep(0.001)
+        kind = counts["kills"] % 3
+        if kind == 0:
+            # Let the run get somewhere whatever the machine's load: wait for its next published
+            # checkpoint (or 60 s), then kill at a random moment shortly after.
+            deadline = time.monotonic() + 60
+            while _published(folder) == published and time.monotonic() < deadline and child.is_alive():
+                time.sleep(0.005)
+            time.sleep(chooser.uniform(0.0, 0.3))
+        elif kind == 1:
+            time.sleep(chooser.uniform(0.2, 1.5))  # anywhere: start-up, training or a write
         else:
-            time.sleep(chooser.uniform(0.2, 1.5))
+            # Aim at a write: kill the moment this run's temp file appears (or after 60 s).
+            deadline = time.monotonic() + 60
+            while not _fresh_temps(folder, started) and time.monotonic() < deadline and child.is_alive():
+                time.sleep(0.001)
         if not child.is_alive():
             child.join()
             raise AssertionError(f"run {counts['kills']} ended by itself with status {child.exitcode}")
-        writing = bool(list(folder.glob(TEMP_STEM + "*")))
+        writing = bool(_fresh_temps(folder, started))
         os.kill(child.pid, signal.SIGKILL)
         child.join()
         counts["kills"] += 1
-        counts["during_write"] += writing or bool(list(folder.glob(TEMP_STEM + "*")))
+        counts["during_write"] += writing or bool(_fresh_temps(folder, started))
         for path in checkpoints_on_disk(run):
             checkpoint = torch.load(path, map_location="cpu", weights_only=True)
             assert checkpoint["vipr_stage"] == "tiny" and "state_dict" in checkpoint, path

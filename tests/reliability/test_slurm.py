@@ -45,6 +45,7 @@ def wait_for(condition, what: str, process: subprocess.Popen, timeout: float = 1
         time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_sigusr1_requeue_then_sigkill_resumes_mid_epoch(synthetic_root, tmp_path, monkeypatch):
     # The uninterrupted reference (12 steps: 6 an epoch, 2 epochs).
     overlay = callbacks_overlay(tmp_path / "reference.yaml", ("StepRecorder", {"path": str(tmp_path / "reference.jsonl")}))

@@ -11,7 +11,7 @@ Model (per sequence; state = pose ``(p, R)`` camera-to-world, plus the APR error
   the control input; its errors are the process noise;
 * measurement: the APR's pose ``z_p = p + b_p + v_p``, ``z_R = exp(b_θ + v_θ) R`` (rotation
   errors as world-frame rotation vectors), ``b`` an AR(1) process and ``v`` white
-  (:mod:`vipr.baselines.noise`).
+  (:mod:`vipr.core.noise`).
 
 Errors are states in the tangent space (left perturbation ``R = exp([δθ]×) R̂``); rotations are
 matrices, so ``q`` and ``−q`` are the same input. Pure torch, float64.
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import torch
 
-from vipr.baselines.noise import NoiseModel
+from vipr.core.noise import NoiseModel
 from vipr.core.errors import ConfigError
 from vipr.core.geometry import skew, so3_exp, so3_log
 
@@ -101,7 +101,7 @@ class FilterModel:
 
 def fuse_sequence(p_abs: torch.Tensor, R_abs: torch.Tensor, dp: torch.Tensor, dR: torch.Tensor, noise: NoiseModel,
                   lag: int | None = DEFAULT_LAG, connected: torch.Tensor | None = None
-                  ) -> tuple[torch.Tensor, torch.Tensor]:
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Fused poses of one sequence's frames.
 
     Args:
@@ -115,12 +115,14 @@ def fuse_sequence(p_abs: torch.Tensor, R_abs: torch.Tensor, dp: torch.Tensor, dR
             the filter then restarts from the APR there.
 
     Returns:
-        ``p (N, 3)`` and ``R (N, 3, 3)``, float64.
+        ``p (N, 3)``, ``R (N, 3, 3)`` and the covariance of each pose ``(N, 2, 3, 3)``: the
+        position's (world axes, m²) and the rotation's (rotation vector in the camera frame,
+        rad²), float64.
     """
     p_abs, R_abs, dp, dR = (torch.as_tensor(value, dtype=DOUBLE) for value in (p_abs, R_abs, dp, dR))
     n = len(p_abs)
     if n == 0:
-        return torch.zeros(0, 3, dtype=DOUBLE), torch.zeros(0, 3, 3, dtype=DOUBLE)
+        return torch.zeros(0, 3, dtype=DOUBLE), torch.zeros(0, 3, 3, dtype=DOUBLE), torch.zeros(0, 2, 3, 3, dtype=DOUBLE)
     if dp.shape != (n - 1, 3) or dR.shape != (n - 1, 3, 3):
         raise ValueError(f"relative poses must have shapes ({n - 1}, 3) and ({n - 1}, 3, 3), got "
                          f"{tuple(dp.shape)}, {tuple(dR.shape)}")
@@ -137,7 +139,12 @@ def fuse_sequence(p_abs: torch.Tensor, R_abs: torch.Tensor, dp: torch.Tensor, dR
     else:
         smoothed = [smooth_back(filtered, predicted, jacobians, linked, filtered[min(index + lag, n - 1)], index,
                                 min(index + lag, n - 1)) for index in range(n)]
-    return torch.stack([s.p for s in smoothed]), torch.stack([s.R for s in smoothed])
+    R = torch.stack([s.R for s in smoothed])
+    P = torch.stack([s.P for s in smoothed])
+    # The rotation error state is a world-frame left perturbation; the covariance is reported in
+    # the camera frame (R = R̂ exp([δθ_c]×) with δθ_c = R̂ᵀ δθ), as the online PE's.
+    rotation = R.transpose(-1, -2) @ P[:, 3:6, 3:6] @ R
+    return torch.stack([s.p for s in smoothed]), R, torch.stack([P[:, :3, :3], rotation], dim=1)
 
 
 def run_filter(model: FilterModel, p_abs, R_abs, dp, dR, linked) -> tuple[list[Estimate], list, list]:

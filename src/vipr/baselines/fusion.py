@@ -7,9 +7,9 @@ of frame t → t+1 in camera t's axes, with the EKF and smoother of :mod:`vipr.b
 
 Noise estimation (:func:`estimate_noise`) is honest, never from the test split: the APR and RPR
 predictions of the held-out **validation** windows (frames neither stage trained on) come from
-the PE's input DataModule (:class:`~vipr.data.stage_inputs.StageInputsDataModule`, same cache,
+the PE's input DataModule (:class:`~vipr.stages.pe_inputs.StageInputsDataModule`, same cache,
 so a pipeline that ran the PE computes nothing new), and their residuals against the truth give
-the variances and correlations (:func:`vipr.baselines.noise.noise_from_residuals`). The
+the variances and correlations (:func:`vipr.core.noise.noise_from_residuals`). The
 stage checkpoints record the dataset and the split they were trained with.
 """
 
@@ -20,12 +20,12 @@ from pathlib import Path
 import torch
 
 from vipr.baselines.ekf import DEFAULT_LAG, fuse_sequence
-from vipr.baselines.noise import NoiseModel, noise_from_residuals
+from vipr.core.noise import NoiseModel, noise_from_residuals
 from vipr.core.errors import ConfigError, DataError
-from vipr.core.geometry import matrix_to_quaternion, quaternion_to_matrix, relative_pose
+from vipr.core.geometry import matrix_to_quaternion, quaternion_to_matrix
 from vipr.runs.artifacts import (ABSOLUTE_COLUMNS, RELATIVE_COLUMNS, MethodRun, Predictions, ground_truth,
                                  read_metrics, read_predictions, tested_dataset)
-from vipr.stages.metrics import PoseEvaluation
+from vipr.stages.metrics import CovarianceEvaluation
 
 METHOD = "fusion_ekf"
 IDENTITY = torch.tensor([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
@@ -39,8 +39,9 @@ def method_name(lag: int | None) -> str:
 
 
 def fuse_predictions(apr: Predictions, rpr: Predictions, noise: NoiseModel, lag: int | None = DEFAULT_LAG
-                     ) -> dict[str, tuple[list[int], torch.Tensor, torch.Tensor]]:
-    """Fuse per sequence: ``sequence → (frames, p (N, 3), q (N, 4))`` over the APR's frames."""
+                     ) -> dict[str, tuple[list[int], torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """Fuse per sequence: ``sequence → (frames, p (N, 3), q (N, 4), covariance (N, 2, 3, 3))``
+    over the APR's frames (:func:`~vipr.baselines.ekf.fuse_sequence`)."""
     result = {}
     for sequence, rows in apr.items():
         frames = sorted(rows)
@@ -50,48 +51,16 @@ def fuse_predictions(apr: Predictions, rpr: Predictions, noise: NoiseModel, lag:
                                  dtype=torch.bool)
         links = (torch.stack([relative[a] if bool(ok) else IDENTITY for a, ok in zip(frames[:-1], connected)])
                  if len(frames) > 1 else torch.zeros(0, 7, dtype=torch.float64))
-        p, R = fuse_sequence(values[:, :3], quaternion_to_matrix(values[:, 3:]), links[:, :3],
-                             quaternion_to_matrix(links[:, 3:]), noise, lag=lag, connected=connected)
-        result[sequence] = (frames, p, matrix_to_quaternion(R))
+        p, R, covariance = fuse_sequence(values[:, :3], quaternion_to_matrix(values[:, 3:]), links[:, :3],
+                                         quaternion_to_matrix(links[:, 3:]), noise, lag=lag, connected=connected)
+        result[sequence] = (frames, p, matrix_to_quaternion(R), covariance)
     return result
-
-
-def _consecutive_runs(starts: list[int]) -> list[list[int]]:
-    """Indices into ``starts`` (sorted) grouped into runs of consecutive values."""
-    runs: list[list[int]] = []
-    for index, start in enumerate(starts):
-        if runs and start == starts[runs[-1][-1]] + 1:
-            runs[-1].append(index)
-        else:
-            runs.append([index])
-    return runs
-
-
-def validation_residuals(inputs) -> tuple[list, list]:
-    """Per run of consecutive validation windows: APR (centre frame) and RPR (middle pair) with the truth."""
-    predictions, windows = inputs.paired("validation")
-    by_sequence: dict[str, list[int]] = {}
-    for row, name in enumerate(predictions.sequences):
-        by_sequence.setdefault(name, []).append(row)
-    absolute, relative = [], []
-    for rows in by_sequence.values():
-        rows.sort(key=lambda row: int(predictions.starts[row]))
-        for run in _consecutive_runs([int(predictions.starts[row]) for row in rows]):
-            index = torch.tensor([rows[i] for i in run])
-            positions = torch.stack([windows[row].positions for row in index.tolist()]).double()
-            quaternions = torch.stack([windows[row].quaternions for row in index.tolist()]).double()
-            absolute.append((predictions.p[index, 1], quaternion_to_matrix(predictions.q[index, 1].double()),
-                             positions[:, 1], quaternion_to_matrix(quaternions[:, 1])))
-            dp, dq = relative_pose(positions[:, 1], quaternions[:, 1], positions[:, 2], quaternions[:, 2])
-            relative.append((predictions.dp[index, 1], quaternion_to_matrix(predictions.dq[index, 1].double()),
-                             dp, quaternion_to_matrix(dq)))
-    return absolute, relative
 
 
 def estimate_noise(apr_run: str | Path, rpr_run: str | Path, device: str = "cpu") -> NoiseModel:
     """The noise model from the APR's and RPR's errors on the held-out validation windows."""
     from vipr.data.settings import DatasetSettings
-    from vipr.data.stage_inputs import StageInputsDataModule
+    from vipr.stages.pe_inputs import StageInputsDataModule
     from vipr.stages.checkpoints import data_settings, read_stage_checkpoint
 
     apr_run, rpr_run = Path(apr_run), Path(rpr_run)
@@ -112,7 +81,7 @@ def estimate_noise(apr_run: str | Path, rpr_run: str | Path, device: str = "cpu"
     if len(inputs.windows.get("validation", [])) < 3:
         raise DataError(f"{dataset.root}: {len(inputs.windows.get('validation', []))} validation windows "
                         f"(holdout_fraction {dataset.holdout_fraction}); the noise estimate needs at least 3")
-    absolute, relative = validation_residuals(inputs)
+    absolute, relative = inputs.validation_residuals()
     return noise_from_residuals(absolute, relative, source=f"validation windows (holdout) of {apr_run} and {rpr_run}")
 
 
@@ -138,8 +107,8 @@ def fuse_runs(apr_run: str | Path, rpr_run: str | Path, out: str | Path, *, lag:
     fused = fuse_predictions(apr, rpr, noise, lag=lag)
     dataset = dataset or tested_dataset([MethodRun("apr", apr_run, read_metrics(apr_run))])
     truth = ground_truth(dataset["root"], dataset.get("format", "7scenes"), dataset.get("scenes"))
-    evaluation = PoseEvaluation()
-    for sequence, (frames, p, q) in fused.items():
+    evaluation = CovarianceEvaluation()
+    for sequence, (frames, p, q, covariance) in fused.items():
         source = apr_run / "predictions" / "test.csv"
         if sequence not in truth:
             raise DataError(f"{source}: sequence {sequence!r} is not in the test split of {dataset['root']}")
@@ -147,8 +116,10 @@ def fuse_runs(apr_run: str | Path, rpr_run: str | Path, out: str | Path, *, lag:
         if max(frames) >= len(positions):
             raise DataError(f"{source}: frame {max(frames)} beyond {sequence}'s {len(positions)} frames")
         index = torch.tensor(frames)
-        evaluation.update([sequence] * len(frames), index, p, q, positions[index].double(), quaternions[index].double())
+        evaluation.update([sequence] * len(frames), index, p, q, positions[index].double(), quaternions[index].double(),
+                          covariance)
     extra = {"stage": "fusion", "method": method_name(lag), "lag": "all" if lag is None else lag,
+             "lookahead_frames": lag, "learned": False,
              "dataset": dataset, "apr_run": str(apr_run), "rpr_run": str(rpr_run), "noise": noise.as_dict()}
     return evaluation.write(out, "test", extra)
 

@@ -21,10 +21,17 @@ device.
 
 from __future__ import annotations
 
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
 import torch
 import torch.nn.functional as F
 
+from vipr.core.errors import DataError
+
 __all__ = [
+    "Intrinsics",
     "pixel_grid",
     "backproject",
     "project",
@@ -33,6 +40,63 @@ __all__ = [
     "flow_from_depth",
     "warp",
 ]
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels; pixel centres at integer coordinates (docs/design.md §2)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    @classmethod
+    def seven_scenes(cls) -> "Intrinsics":
+        """The released 7-Scenes colour camera: fx = fy = 525, cx = 320, cy = 240, 640×480."""
+        return cls(fx=525.0, fy=525.0, cx=320.0, cy=240.0, width=640, height=480)
+
+    @classmethod
+    def from_json(cls, path: Path) -> "Intrinsics":
+        """Read ``{"fx", "fy", "cx", "cy", "width", "height"}`` from ``path``."""
+        try:
+            values = json.loads(Path(path).read_text())
+            return cls(
+                fx=float(values["fx"]),
+                fy=float(values["fy"]),
+                cx=float(values["cx"]),
+                cy=float(values["cy"]),
+                width=int(values["width"]),
+                height=int(values["height"]),
+            )
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            raise DataError(
+                f"{path}: expected JSON with numeric fx, fy, cx, cy, width, height ({error})"
+            ) from None
+
+    def to_json(self) -> dict:
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy,
+                "width": self.width, "height": self.height}
+
+    def matrix(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+        """The 3×3 camera matrix K."""
+        return torch.tensor(
+            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=dtype
+        )
+
+    def scaled(self, width: int, height: int) -> "Intrinsics":
+        """Intrinsics of the same camera resized to ``width × height`` (pixel centres kept)."""
+        sx, sy = width / self.width, height / self.height
+        return Intrinsics(
+            fx=self.fx * sx,
+            fy=self.fy * sy,
+            cx=(self.cx + 0.5) * sx - 0.5,
+            cy=(self.cy + 0.5) * sy - 0.5,
+            width=width,
+            height=height,
+        )
 
 
 def _check_matrix(matrix: torch.Tensor, size: int, name: str) -> None:

@@ -13,6 +13,15 @@ class ConfigError(ViprError):
     """A configuration value, command-line argument or checkpoint reference is wrong."""
 
 
+class DiskFull(ViprError):
+    """A write ran out of space (:func:`vipr.core.files.no_space`): the message names the path;
+    the write left nothing half-written, so the same command goes on once space is freed."""
+
+
+class NonFiniteError(ViprError):
+    """A loss, gradient or weight is NaN or infinite (the CLI prints it and exits 2)."""
+
+
 class TrainingInterrupted(ViprError):
     """A run stopped by a signal (after writing ``last.ckpt`` where training had begun); the CLI
     exits 128 + ``signal_number``, as a shell reports a process ended by that signal."""

@@ -10,17 +10,46 @@ Digests (sha256 of bytes, of canonical JSON) name cache entries and identify wei
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import io
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from vipr.core.errors import DiskFull
+
 TEMP_PREFIX = ".tmp-"
+FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
+def is_disk_full(error: BaseException) -> bool:
+    """Whether ``error`` (or what caused it) is a write that found no space: ENOSPC or a quota, or
+    torch's zip writer reporting a failed write (it raises RuntimeError, not OSError)."""
+    while error is not None:
+        if isinstance(error, OSError) and error.errno in FULL:
+            return True
+        if isinstance(error, RuntimeError) and "file write failed" in str(error):
+            return True
+        error = error.__cause__ or error.__context__
+    return False
+
+
+def no_space(path: str | Path) -> DiskFull:
+    """The error for a write of ``path`` that found the disk full, with the space left there."""
+    path = Path(path)
+    folder = next((parent for parent in (path, *path.parents) if parent.exists()), Path("."))
+    try:
+        free = f"{shutil.disk_usage(folder).free / 1e6:.1f} MB free there"
+    except OSError:
+        free = "free space unknown"
+    return DiskFull(f"{path}: no space left on device ({free}); nothing was half-written: free some space and "
+                    "run the command again (a fit with --ckpt_path last): it goes on from the last complete write")
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
@@ -34,8 +63,10 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(temp_name, path)
-    except BaseException:
+    except BaseException as error:
         Path(temp_name).unlink(missing_ok=True)
+        if is_disk_full(error):
+            raise no_space(path) from None
         raise
     return path
 

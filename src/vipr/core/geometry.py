@@ -36,6 +36,8 @@ __all__ = [
     "matrix_to_quaternion",
     "so3_exp",
     "so3_log",
+    "quaternion_exp",
+    "quaternion_log",
     "skew",
     "quaternion_from_xyzw",
     "quaternion_to_xyzw",
@@ -153,6 +155,29 @@ def so3_log(matrix: torch.Tensor) -> torch.Tensor:
     """Rotation vectors ``(*, 3)`` (angle in [0, π]) of rotation matrices ``(*, 3, 3)``."""
     _check_matrix(matrix, "rotation matrix")
     return rotation_matrix_to_axis_angle(matrix.contiguous())
+
+
+def quaternion_log(q: torch.Tensor) -> torch.Tensor:
+    """Rotation vectors ``(*, 3)`` (axis × angle, rad, angle in [0, π]) of unit quaternions ``(*, 4)``.
+
+    Quaternion arithmetic only (no matrices), so that it exports to ONNX and runs on streams.
+    """
+    _check_last(q, 4, "quaternion")
+    q = quaternion_hemisphere(q)
+    sine = q[..., 1:].norm(dim=-1, keepdim=True)
+    angle = 2.0 * torch.atan2(sine, q[..., :1])
+    # angle / sin(angle / 2) → 2 as the angle → 0.
+    return q[..., 1:] * torch.where(sine > 1e-8, angle / sine.clamp_min(1e-8), torch.full_like(sine, 2.0))
+
+
+def quaternion_exp(rotation_vector: torch.Tensor) -> torch.Tensor:
+    """Unit quaternions ``(*, 4)`` of rotation vectors ``(*, 3)``, the inverse of :func:`quaternion_log`."""
+    _check_last(rotation_vector, 3, "rotation vector")
+    angle = rotation_vector.norm(dim=-1, keepdim=True)
+    half = 0.5 * angle
+    # sin(θ/2)/θ → 1/2 as θ → 0.
+    scale = torch.where(angle > 1e-8, torch.sin(half) / angle.clamp_min(1e-8), torch.full_like(angle, 0.5))
+    return torch.cat([torch.cos(half), rotation_vector * scale], dim=-1)
 
 
 def skew(vector: torch.Tensor) -> torch.Tensor:

@@ -31,13 +31,15 @@ class UnreadableWeights(ConfigError):
 
 
 def read_weights(path: str | Path, *, key: str, expected: str = "a weights-only torch file",
-                 map_location: Any = "cpu") -> Any:
+                 map_location: Any = "cpu", mmap: bool = False) -> Any:
     """``torch.load(path, weights_only=True)`` with one-line errors that name ``key`` and the file.
 
     Args:
         path: the file.
         key: the config key or option the path came from, e.g. ``ckpt_path``, ``model.pretrained_backbone``.
         expected: what the file should be, for the messages.
+        mmap: map the tensors instead of reading them: for a look at a checkpoint's metadata,
+            or weights that are copied into a network, only what is used is read.
 
     Raises:
         ConfigError: no such file, or a pickle that needs code (refused, nothing in it runs).
@@ -46,6 +48,11 @@ def read_weights(path: str | Path, *, key: str, expected: str = "a weights-only 
     path = Path(path).expanduser()
     if not path.is_file():
         raise ConfigError(f"{key} {path}: no such file (expected {expected})")
+    if mmap:
+        try:
+            return torch.load(path, map_location=map_location, weights_only=True, mmap=True)
+        except Exception:  # noqa: BLE001 - a file mmap cannot map (legacy format, cut short) is read as usual
+            pass  # below, whose errors name what is wrong with it
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as error:

@@ -4,8 +4,9 @@
 :mod:`vipr.data.readers`); :func:`make_windows` cuts the streams into windows of 4 frames.
 """
 
+from vipr.core.camera import Intrinsics
 from vipr.data.readers import FORMATS, read_sequences
-from vipr.data.records import WINDOW_SIZE, Intrinsics, Sequence, Window, make_windows
+from vipr.data.records import WINDOW_SIZE, Sequence, Window, make_windows
 from vipr.data.sevenscenes import read_depth
 
 __all__ = [

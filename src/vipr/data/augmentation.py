@@ -13,7 +13,7 @@ Why not a random *resized* crop over most of the image: a pose regressor learns 
 at a pose looks like. Training on crops that cover 60–100 % of the image, squeezed to a square,
 while evaluating on the 59 % centre square of a 4:3 frame shows the network wider and distorted
 views in training than in testing, and large zooms look like forward motion (label noise on
-the position). On the quickstart data that left the APR near the mean position (README, "APR").
+the position). On the quickstart data that left the APR near the mean position (docs/training.md, "APR").
 """
 
 from __future__ import annotations

@@ -25,15 +25,8 @@ from pathlib import Path, PurePosixPath
 
 import torch
 
-from vipr.data._utils import (
-    Split,
-    check_frame_count,
-    natural_key,
-    parse_number,
-    read_text,
-    split_file_scenes,
-    unit_quaternion,
-)
+from vipr.data.fields import check_frame_count, natural_key, parse_number, read_text, unit_quaternion
+from vipr.data.layout import Split, split_file_scenes
 from vipr.data.records import Sequence
 from vipr.core.errors import DataError
 

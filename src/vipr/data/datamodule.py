@@ -46,7 +46,7 @@ from torch.utils.data import DataLoader, Dataset
 from vipr.core.errors import ConfigError, DataError
 from vipr.data.augmentation import WindowAugmentation
 from vipr.data.frame_cache import FrameCache
-from vipr.data.images import load_rgb
+from vipr.core.images import load_rgb
 from vipr.data.records import WINDOW_SIZE, Sequence, Window, make_windows
 from vipr.data.resumable import (ResumableDataLoader, ResumableSampler, leave_stop_signals_to_the_trainer,
                                  trainer_progress)
@@ -105,12 +105,7 @@ class WindowDataset(Dataset):
             kept = self.flow_cache.kept(keys)
             if kept is not None:
                 return kept
-        return self.flow_cache.zone_features_from_files(window_pairs(window), self.flow_backend, keys=keys)
-
-
-def window_pairs(window: Window) -> list[tuple[Path, Path]]:
-    """The consecutive frame pairs of a window: (t-1, t), (t, t+1), (t+1, t+2)."""
-    return list(zip(window.images[:-1], window.images[1:]))
+        return self.flow_cache.zone_features_from_files(window.image_pairs, self.flow_backend, keys=keys)
 
 
 def missing_data_hint(root: Path) -> str:
@@ -232,7 +227,8 @@ class PoseDataModule(LightningDataModule):
         self.color_jitter = color_jitter
         self.lighting = lighting
         self.image_size: list[int] | None = None  # (H, W) of the encoder's input, once read
-        self.requested = (None if image_frames is None else tuple(image_frames), zones)
+        # The image frames and zones the config asked for (None: whatever the stage consumes).
+        self.asked_for = (None if image_frames is None else tuple(image_frames), zones)
         self.image_frames = list(image_frames) if image_frames is not None else [0, 1, 2]
         self.zones = bool(zones)
         self.augmentation = WindowAugmentation(
@@ -252,7 +248,7 @@ class PoseDataModule(LightningDataModule):
         """Load what the attached stage consumes (its ``inputs``), or what was asked for explicitly."""
         module = getattr(self.trainer, "lightning_module", None) if self.trainer is not None else None
         inputs: StageInputs | None = getattr(module, "inputs", None)
-        frames, zones = self.requested
+        frames, zones = self.asked_for
         if inputs is None:
             return
         if frames is not None and tuple(frames) != tuple(inputs.image_frames):
@@ -278,19 +274,20 @@ class PoseDataModule(LightningDataModule):
             else:
                 validation = []
             self.sequences["train"], self.sequences["validation"] = train, validation
+            # Whole recordings, not the held-out pieces: a shard then serves any split of them.
+            # Before the statistics, which then read the frames from the cache.
+            self._prepare_frames(recorded)
             if self.statistics is None and self.image_frames:
                 self.statistics = self._statistics(train)
-            # Whole recordings, not the held-out pieces: a shard then serves any split of them.
-            self._prepare_frames(recorded)
             self._read_image_size(train)
             self._prepare_flow(["train", "validation"])
         if stage in ("test", "predict") and "test" not in self.sequences:
             self.sequences["test"] = self._read("test")
+            self._prepare_frames(self.sequences["test"])
             if self.statistics is None and self.image_frames:
                 # Test runs normally take statistics from the checkpoint (model buffers); these
                 # are for models that have none.
                 self.statistics = self._statistics(self._read("train"))
-            self._prepare_frames(self.sequences["test"])
             self._prepare_flow(["test"])
 
     def _read_image_size(self, sequences: list[Sequence]) -> None:
@@ -398,7 +395,7 @@ class PoseDataModule(LightningDataModule):
         except OSError as error:
             raise DataError(f"dataset.cache_dir {self.cache_dir}: cannot create it ({error.strerror}); "
                             "set --dataset.cache_dir to a writable folder") from None
-        return load_or_compute_statistics(sequences, self.short_side, self.cache_dir)
+        return load_or_compute_statistics(sequences, self.short_side, self.cache_dir, load=self._dataset().image)
 
     # -- loaders ---------------------------------------------------------------------------
     def windows(self, split: str) -> list[Window]:
@@ -409,7 +406,7 @@ class PoseDataModule(LightningDataModule):
         dataset = self._dataset(self.windows(split))
         cached = True
         if dataset.flow_cache is not None:
-            pairs = [window_pairs(window) for window in dataset.windows]
+            pairs = [window.image_pairs for window in dataset.windows]
             # Overlapping windows share pairs: each pair's key once.
             keys = {pair: None for window in pairs for pair in window}
             keys = {pair: dataset.flow_cache.pair_key(*pair) for pair in keys}

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vipr.core.errors import ConfigError, DataError
-from vipr.core.files import atomic_write_json, file_sha256
+from vipr.core.files import atomic_write_json, file_sha256, is_disk_full, no_space
 
 __all__ = ["DOWNLOADS", "MANIFEST", "MARKER", "RELEASES", "download", "fetch", "unpack"]
 
@@ -149,7 +149,11 @@ def _check_request(dataset: str, out: str | Path, scenes: list[str] | None, mirr
     out = Path(out).expanduser()
     if out.exists() and not out.is_dir():
         raise ConfigError(f"vipr fetch: --out {out} is a file; expected a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:  # a file where a parent folder should be, no permission
+        raise ConfigError(f"vipr fetch: --out {out}: cannot create it ({error.strerror}); expected a folder "
+                          "that exists or can be made") from None
     return names, out
 
 
@@ -265,15 +269,27 @@ def _copy(response, part: Path, start: int, total: int | None, name: str, progre
     from tqdm import tqdm
 
     # disable=None: a bar on a terminal only.
-    with open(part, "ab" if start else "wb") as handle, \
+    # Unbuffered: a full disk fails the write that found it, and closing has nothing left to flush.
+    with open(part, "ab" if start else "wb", buffering=0) as handle, \
             tqdm(total=total, initial=start, unit="B", unit_scale=True, unit_divisor=1024, desc=name,
                  disable=None if progress else True, leave=False) as bar:
-        try:
-            while chunk := response.read(CHUNK_BYTES):
-                handle.write(chunk)
-                bar.update(len(chunk))
-        except (OSError, http.client.HTTPException) as error:
-            raise _BrokenOff(f"{type(error).__name__}: {error}") from None
+        while True:
+            try:
+                chunk = response.read(CHUNK_BYTES)
+            except (OSError, http.client.HTTPException) as error:
+                raise _BrokenOff(f"{type(error).__name__}: {error}") from None
+            if not chunk:
+                break
+            try:
+                view = memoryview(chunk)
+                while view:
+                    view = view[handle.write(view):]
+            except OSError as error:
+                if is_disk_full(error):
+                    # The .part keeps what was written; a rerun continues it with a Range request.
+                    raise no_space(part) from None
+                raise
+            bar.update(len(chunk))
 
 
 def _content_range(header: str, url: str) -> tuple[int, int | None]:
@@ -361,6 +377,11 @@ def unpack(archive: Path, url: str, out: Path, name: str, *, nested_zips: bool, 
                 inner.unlink()
         atomic_write_json(folder / MARKER, marker or {"url": url})
         os.rename(folder, out / name)
+    except OSError as error:
+        if is_disk_full(error):
+            # The staging folder goes; the archive stays in place for the rerun to unpack.
+            raise no_space(out / name) from None
+        raise
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return out / name

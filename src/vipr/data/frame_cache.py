@@ -1,6 +1,6 @@
 """The decoded-frame cache: every frame of a sequence decoded and resized once, then memory-mapped.
 
-What the APR family's workers would otherwise do every epoch (:func:`vipr.data.images.load_rgb`:
+What the APR family's workers would otherwise do every epoch (:func:`vipr.core.images.load_rgb`:
 decode the PNG/JPEG, resize the shorter side with the area filter, BGR → RGB) is the
 deterministic part of preparing a frame; the random crop and colour jitter come after it, on the
 device, and stay random per epoch (:mod:`vipr.data.augmentation`). The cache stores that
@@ -37,6 +37,7 @@ the old file intact), so a reader's map stays valid while others write.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import tempfile
@@ -51,7 +52,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from vipr.core.errors import DataError
 from vipr.core.files import TEMP_PREFIX, atomic_write_json, canonical_json, text_sha256
-from vipr.data.images import load_rgb
+from vipr.core.images import load_rgb
 from vipr.data.resumable import leave_stop_signals_to_the_trainer
 
 logger = logging.getLogger(__name__)
@@ -59,6 +60,13 @@ logger = logging.getLogger(__name__)
 CACHE_FORMAT = "vipr-frame-cache-v1"
 SHARD_SUFFIX = ".npy"
 MANIFEST_SUFFIX = ".json"
+# A stale shard (another short_side, changed images) is pruned once no run has used it for this long.
+STALE_SECONDS = 3600.0
+
+
+def _stream(paths: Sequence[Path]) -> tuple[str, str, int]:
+    """What identifies a camera stream across cache keys: its first and last frame and its length."""
+    return os.path.abspath(paths[0]), os.path.abspath(paths[-1]), len(paths)
 
 
 def frame_identity(path: str | Path) -> list:
@@ -102,7 +110,7 @@ class FrameCache:
 
     Args:
         root: the cache folder, e.g. ``<cache_dir>/frames`` (created when a shard is written).
-        short_side: the resize of :func:`~vipr.data.images.load_rgb` (None keeps the size).
+        short_side: the resize of :func:`~vipr.core.images.load_rgb` (None keeps the size).
 
     :meth:`prepare` makes sure the shards of some streams exist and remembers where each frame
     is; :meth:`load` then returns a frame from its shard, or decodes frames no shard holds.
@@ -114,6 +122,8 @@ class FrameCache:
     def __init__(self, root: str | Path, short_side: int | None):
         self.root = Path(root)
         self.short_side = short_side
+        # "reader": the decoder's module path when the first caches were written (now
+        # vipr.core.images), an identifier of the same decoding kept so that caches stay valid.
         self.decoder = {"reader": "vipr.data.images.load_rgb", "resize": "area", "short_side": short_side,
                         "colour": "RGB", "layout": "(3, H, W) uint8", "opencv": cv2.__version__}
         self.stats = {"hits": 0, "decoded": 0, "filled": 0, "discarded": 0}
@@ -138,7 +148,7 @@ class FrameCache:
         return os.path.abspath(path) in self._places
 
     def load(self, path: str | Path) -> torch.Tensor:
-        """``(3, H, W)`` uint8 RGB of ``path``: :func:`~vipr.data.images.load_rgb` ``(path, short_side)``,
+        """``(3, H, W)`` uint8 RGB of ``path``: :func:`~vipr.core.images.load_rgb` ``(path, short_side)``,
         from its shard when :meth:`prepare` mapped it, else decoded.
 
         Raises:
@@ -188,7 +198,8 @@ class FrameCache:
     # -- filling ---------------------------------------------------------------------------
     def prepare(self, streams: Sequence[tuple[str, Sequence[Path]]], num_workers: int = 0,
                 progress: bool = True) -> None:
-        """Check the shard of each ``(name, frame paths)`` stream, write those missing, map their frames.
+        """Check the shard of each ``(name, frame paths)`` stream, write those missing, map their frames,
+        and :meth:`prune` the stale shards of these streams.
 
         Missing shards are filled in stream order; ``num_workers`` processes decode (0: this
         one). A stream whose frames do not all decode to one size gets no shard (logged); its
@@ -201,18 +212,56 @@ class FrameCache:
         self.clean()
         missing: list[tuple[str, list[Path], Path]] = []
         seen: set[Path] = set()
+        current: dict[tuple[str, str, int], Path] = {}
         for name, paths in streams:
             paths = list(paths)
             shard = self.shard_path(self.shard_key([frame_identity(path) for path in paths]))
             if not paths or shard in seen:
                 continue
             seen.add(shard)
+            current[_stream(paths)] = shard
             if self._check(shard, len(paths)):
                 self._map(paths, shard)
             else:
                 missing.append((name, paths, shard))
         if missing:
             self._fill(missing, num_workers, progress)
+        self.prune(current)
+
+    def prune(self, current: dict[tuple[str, str, int], Path], min_age_seconds: float = STALE_SECONDS) -> list[Path]:
+        """Delete the shards of these streams that are not their current shard: written for another
+        ``short_side``, another OpenCV, or images changed since. Returns the shards deleted.
+
+        ``current`` maps a stream (its first and last frame's absolute path, its frame count) to
+        its shard now. A current shard's manifest is touched, so that its age says when a run last
+        used it; another shard is deleted only once unused for ``min_age_seconds``, which leaves the
+        shards of a run with another ``short_side`` started meanwhile on the same cache alone.
+        (A reader's memory map survives the deletion.)
+        """
+        now, removed = time.time(), []
+        for shard in current.values():
+            try:
+                os.utime(shard.with_suffix(MANIFEST_SUFFIX))
+            except FileNotFoundError:
+                pass  # a stream that got no shard (frames of different sizes)
+        keep = set(current.values())
+        for manifest in self.root.glob("*" + MANIFEST_SUFFIX):
+            shard = manifest.with_suffix(SHARD_SUFFIX)
+            try:
+                described = json.loads(manifest.read_text())
+                stream = (os.path.abspath(described["first"]), os.path.abspath(described["last"]),
+                          int(described["frames"]))
+                unused = now - manifest.stat().st_mtime
+            except (OSError, ValueError, KeyError, TypeError):
+                continue  # another writer's, or not ours
+            if stream in current and shard not in keep and unused >= min_age_seconds:
+                shard.unlink(missing_ok=True)
+                manifest.unlink(missing_ok=True)
+                removed.append(shard)
+        if removed:
+            logger.info("frame cache: removed %d stale shard(s) of these sequences (another short_side, decoder "
+                        "or changed images) from %s", len(removed), self.root)
+        return removed
 
     def _map(self, paths: list[Path], shard: Path) -> None:
         for row, path in enumerate(paths):
@@ -320,5 +369,8 @@ class _ShardWriter:
         os.replace(self.temp, self.path)
 
     def abandon(self) -> None:
-        self.handle.close()
+        try:
+            self.handle.close()
+        except OSError:
+            pass  # rows still buffered that a full disk has no room for; the file goes anyway
         Path(self.temp).unlink(missing_ok=True)

@@ -34,18 +34,15 @@ from pathlib import Path
 import torch
 
 from vipr.core.errors import DataError
-from vipr.data._utils import (
+from vipr.data.fields import check_frame_count, natural_key, parse_number, unit_quaternion
+from vipr.data.layout import (
     SEQUENCE_SPLIT_FILES,
     Split,
-    check_frame_count,
     check_root,
     check_split,
     holds_sequences,
-    natural_key,
-    parse_number,
     scene_folders,
     split_sequence_folders,
-    unit_quaternion,
 )
 from vipr.data.records import Sequence
 

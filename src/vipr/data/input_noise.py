@@ -1,6 +1,7 @@
-"""Calibrated input noise: the remedy against the PE learning to copy the APR (paper §3.3).
+"""Calibrated input noise: the project's remedy against the PE learning to copy the APR.
 
-The trap: the PE trains on the APR's predictions of the APR's own training images, which the
+The remedy is the project's, not the paper's (paper §3.3 trains its PE on the APR's and RPR's
+outputs and says nothing of this). The trap: the PE trains on the APR's predictions of the APR's own training images, which the
 APR predicts better than images it has never seen. A PE trained on those learns to trust the
 APR more than it should at test time. The remedy here makes the training inputs as wrong as
 unseen inputs are: the APR's errors on the held-out validation frames (frames the APR never
@@ -15,7 +16,7 @@ difference during PE training:
   noise of a window's three frames shares a common part: ``ε_n = √ρ·c + √(1−ρ)·e_n`` with ρ the
   lag-one correlation of the validation residuals.
 
-All functions are pure torch (no Lightning). The PE's DataModule (:mod:`vipr.data.stage_inputs`)
+All functions are pure torch (no Lightning). The PE's DataModule (:mod:`vipr.stages.pe_inputs`)
 calibrates the noise at its first fit and adds it to the training batches.
 """
 

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
-from vipr.data._utils import Split, check_split
+from vipr.data.layout import Split, check_split
 from vipr.data.cambridge import read_cambridge
 from vipr.data.industry_csv import read_industry_csv
 from vipr.data.records import Sequence

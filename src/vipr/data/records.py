@@ -9,74 +9,17 @@ Nothing here opens an image: records hold paths, so that building a dataset inde
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
+from vipr.core.camera import Intrinsics
 from vipr.core.errors import DataError
 
 WINDOW_SIZE = 4
 #: Window index of frame t (the window is t-1, t, t+1, t+2): the frame every stage reports.
 CENTRE = 1
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics in pixels; pixel centres at integer coordinates (docs/design.md §2)."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-
-    @classmethod
-    def seven_scenes(cls) -> "Intrinsics":
-        """The released 7-Scenes colour camera: fx = fy = 525, cx = 320, cy = 240, 640×480."""
-        return cls(fx=525.0, fy=525.0, cx=320.0, cy=240.0, width=640, height=480)
-
-    @classmethod
-    def from_json(cls, path: Path) -> "Intrinsics":
-        """Read ``{"fx", "fy", "cx", "cy", "width", "height"}`` from ``path``."""
-        try:
-            values = json.loads(Path(path).read_text())
-            return cls(
-                fx=float(values["fx"]),
-                fy=float(values["fy"]),
-                cx=float(values["cx"]),
-                cy=float(values["cy"]),
-                width=int(values["width"]),
-                height=int(values["height"]),
-            )
-        except (OSError, ValueError, KeyError, TypeError) as error:
-            raise DataError(
-                f"{path}: expected JSON with numeric fx, fy, cx, cy, width, height ({error})"
-            ) from None
-
-    def to_json(self) -> dict:
-        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy,
-                "width": self.width, "height": self.height}
-
-    def matrix(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
-        """The 3×3 camera matrix K."""
-        return torch.tensor(
-            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=dtype
-        )
-
-    def scaled(self, width: int, height: int) -> "Intrinsics":
-        """Intrinsics of the same camera resized to ``width × height`` (pixel centres kept)."""
-        sx, sy = width / self.width, height / self.height
-        return Intrinsics(
-            fx=self.fx * sx,
-            fy=self.fy * sy,
-            cx=(self.cx + 0.5) * sx - 0.5,
-            cy=(self.cy + 0.5) * sy - 0.5,
-            width=width,
-            height=height,
-        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,6 +98,12 @@ class Window:
     @property
     def images(self) -> tuple[Path, ...]:
         return self.sequence.images[self.start : self.start + self.size]
+
+    @property
+    def image_pairs(self) -> list[tuple[Path, Path]]:
+        """The consecutive frame pairs (t-1, t), (t, t+1), (t+1, t+2) as image paths (the flow of each
+        is one RPR input; :func:`vipr.flow.zones.window_pairs` pairs a batch's frame tensors alike)."""
+        return list(zip(self.images[:-1], self.images[1:]))
 
     @property
     def positions(self) -> torch.Tensor:

@@ -33,15 +33,10 @@ import cv2
 import numpy as np
 import torch
 
-from vipr.data._utils import (
-    Split,
-    check_frame_count,
-    parse_number,
-    read_list_file,
-    read_text,
-    split_file_scenes,
-)
-from vipr.data.records import Intrinsics, Sequence
+from vipr.data.fields import check_frame_count, parse_number, read_list_file, read_text
+from vipr.data.layout import Split, split_file_scenes
+from vipr.core.camera import Intrinsics
+from vipr.data.records import Sequence
 from vipr.core.errors import DataError
 from vipr.core.geometry import is_rotation_matrix, matrix_to_quaternion
 

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
 
-from vipr.data.images import load_rgb
+from vipr.core.images import load_rgb
 from vipr.data.records import Sequence
 from vipr.core.files import atomic_write_json
 
@@ -56,16 +57,21 @@ def statistics_key(sequences: list[Sequence], short_side: int | None) -> str:
     return digest.hexdigest()[:20]
 
 
-def compute_statistics(sequences: list[Sequence], short_side: int | None) -> TrainingStatistics:
+def compute_statistics(sequences: list[Sequence], short_side: int | None,
+                       load: Callable[[Path], torch.Tensor] | None = None) -> TrainingStatistics:
     """Mean and std over up to ``SAMPLE_FRAMES`` evenly spaced training images; position
-    mean and scale (the largest per-axis standard deviation, at least 1 cm) over all frames."""
+    mean and scale (the largest per-axis standard deviation, at least 1 cm) over all frames.
+
+    ``load`` gives a frame's ``(3, H, W)`` uint8 RGB at ``short_side`` (default: decode it; the
+    DataModule passes its frame cache's reader, so a first run decodes each frame once)."""
+    load = load or (lambda path: load_rgb(path, short_side))
     paths = [path for sequence in sequences for path in sequence.images]
     step = max(1, len(paths) // SAMPLE_FRAMES)
     total = torch.zeros(3, dtype=torch.float64)
     total_squares = torch.zeros(3, dtype=torch.float64)
     count = 0
     for path in paths[::step]:
-        pixels = load_rgb(path, short_side).flatten(1).double() / 255.0
+        pixels = load(path).flatten(1).double() / 255.0
         total += pixels.sum(1)
         total_squares += (pixels * pixels).sum(1)
         count += pixels.shape[1]
@@ -81,7 +87,8 @@ def compute_statistics(sequences: list[Sequence], short_side: int | None) -> Tra
 
 
 def load_or_compute_statistics(
-    sequences: list[Sequence], short_side: int | None, cache_dir: Path
+    sequences: list[Sequence], short_side: int | None, cache_dir: Path,
+    load: Callable[[Path], torch.Tensor] | None = None,
 ) -> TrainingStatistics:
     """:func:`compute_statistics`, cached as ``cache_dir/statistics-<key>.json``."""
     path = cache_dir / f"statistics-{statistics_key(sequences, short_side)}.json"
@@ -90,6 +97,6 @@ def load_or_compute_statistics(
             return TrainingStatistics.from_json(json.loads(path.read_text()))
         except (ValueError, KeyError, TypeError):
             pass  # a damaged cache entry is recomputed and replaced
-    statistics = compute_statistics(sequences, short_side)
+    statistics = compute_statistics(sequences, short_side, load)
     atomic_write_json(path, statistics.to_json())
     return statistics

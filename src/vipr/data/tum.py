@@ -64,21 +64,18 @@ import torch
 import yaml
 
 from vipr.core.errors import DataError
-from vipr.data._utils import (
+from vipr.data.fields import check_frame_count, natural_key, parse_number, read_text, unit_quaternion
+from vipr.data.layout import (
     SEQUENCE_SPLIT_FILES,
     Split,
-    check_frame_count,
     check_root,
     check_split,
     holds_sequences,
-    natural_key,
-    parse_number,
-    read_text,
     scene_folders,
     split_sequence_folders,
-    unit_quaternion,
 )
-from vipr.data.records import Intrinsics, Sequence
+from vipr.core.camera import Intrinsics
+from vipr.data.records import Sequence
 
 __all__ = ["DEFAULT_TOLERANCE_S", "SPLIT_FILES", "image_timestamp", "read_trajectory", "read_tum"]
 

@@ -1,6 +1,6 @@
 """OpenCV's DIS optical flow (Kroeger et al., Fast Optical Flow using Dense Inverse Search, ECCV 2016).
 
-No weights, a few milliseconds per pair on one CPU core (README, "RPR"): the default backend
+No weights and fast on one CPU core (docs/training.md, "RPR"): the default backend
 when no FlowNet2-S checkpoint is configured (docs/design.md §4). It runs on grey images, so
 the RGB frames are converted inside (OpenCV's RGB→grey weights 0.299, 0.587, 0.114).
 """

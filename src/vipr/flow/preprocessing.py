@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from vipr.data.images import load_rgb
+from vipr.core.images import load_rgb
 from vipr.core.errors import ConfigError, DataError
 from vipr.flow.backend import FlowBackend
 
@@ -40,7 +40,11 @@ class FlowPreprocessing:
             raise ConfigError(f"flow preprocessing crop ({self.crop}) must not exceed short_side ({self.short_side})")
 
     def to_dict(self) -> dict:
-        """Plain values for the cache key; ``reader`` names the decoder and resize filter."""
+        """Plain values for the cache key; ``reader`` names the decoder and resize filter.
+
+        The name is the decoder's module path when the first caches were written
+        (vipr.data.images, now :mod:`vipr.core.images`): an identifier of the same decoding,
+        kept so that flow caches stay valid."""
         return {"reader": "vipr.data.images.load_rgb/area", "short_side": self.short_side, "crop": self.crop}
 
     def apply(self, image: torch.Tensor, path: str | Path = "image") -> torch.Tensor:

@@ -38,24 +38,45 @@ from vipr.inference.streaming import StreamingViPR
 from vipr.core.files import atomic_write_bytes, atomic_write_json
 
 NAMES = ("apr_encoder", "apr_heads", "rpr", "pe")
+#: The online PE's programs: one frame's APR head, the RPR over the last two pairs, one PE step.
+ONLINE_NAMES = ("apr_encoder", "apr_head", "rpr", "pe_step")
 MANIFEST = "vipr_export.json"
+
+
+def names(vipr: StreamingViPR) -> tuple[str, ...]:
+    return ONLINE_NAMES if hasattr(vipr, "online") else NAMES
 
 
 def example_inputs(vipr: StreamingViPR, batch: int = 2) -> dict[str, tuple[torch.Tensor, ...]]:
     """Example inputs of each exported program (random; batch 2 so that the batch stays dynamic)."""
     device, settings = vipr.device, vipr.settings
     height, width = (settings.crop, settings.crop) if settings.crop is not None else settings.image_size
+    features = vipr.encoder.encoder.features
+    encoder = (torch.rand(batch, 3, height, width, device=device),)
+    if hasattr(vipr, "online"):
+        q = torch.nn.functional.normalize(torch.randn(batch, 4, device=device), dim=-1)
+        state = vipr.online.network.start(torch.randn(batch, 3, device=device), q)
+        return {"apr_encoder": encoder, "apr_head": (torch.randn(batch, features, device=device),),
+                "rpr": (torch.randn(batch, 2, feature_size(ZONES), device=device),),
+                "pe_step": (*state, torch.randn(batch, 3, device=device), q, 0.1 * torch.randn(batch, 3, device=device),
+                            q)}
     context = vipr.context
     q = torch.nn.functional.normalize(torch.randn(batch, context, 4, device=device), dim=-1)
     return {
-        "apr_encoder": (torch.rand(batch, 3, height, width, device=device),),
-        "apr_heads": (torch.randn(batch, 3, vipr.encoder.encoder.features, device=device),),
+        "apr_encoder": encoder,
+        "apr_heads": (torch.randn(batch, 3, features, device=device),),
         "rpr": (torch.randn(batch, 3, feature_size(ZONES), device=device),),
         "pe": (torch.randn(batch, context, 3, device=device), q, 0.1 * torch.randn(batch, context, 3, device=device), q),
     }
 
 
 def stage_modules(vipr: StreamingViPR) -> dict[str, nn.Module]:
+    if hasattr(vipr, "online"):
+        from vipr.data.records import CENTRE
+        from vipr.inference.deployable import DeployedFrameHead, OnlinePEStep
+
+        return {"apr_encoder": vipr.encoder, "apr_head": DeployedFrameHead(vipr.heads, CENTRE), "rpr": vipr.rpr,
+                "pe_step": OnlinePEStep(vipr.online).to(vipr.device)}
     return {"apr_encoder": vipr.encoder, "apr_heads": vipr.heads, "rpr": vipr.rpr, "pe": vipr.pe}
 
 
@@ -101,7 +122,7 @@ def export_onnx(vipr: StreamingViPR, out: str | Path, checkpoints: dict[str, str
         atomic_write_bytes(paths[name], temporary.read_bytes())
         temporary.unlink()
     atomic_write_json(out / MANIFEST, {**manifest(vipr, checkpoints or {}), "format": "vipr-export-onnx-v1",
-                                       "programs": {name: f"{name}.onnx" for name in NAMES}})
+                                       "programs": {name: f"{name}.onnx" for name in names(vipr)}})
     return paths
 
 
@@ -130,7 +151,26 @@ def manifest(vipr: StreamingViPR, checkpoints: dict[str, str]) -> dict:
                       "stacked in time → pose of the middle window's frame t"),
         "latency_frames": vipr.latency,
         "conventions": "camera-to-world, metres; quaternions (w, x, y, z); Δp in each pair's first camera frame",
-        "programs": {name: f"{name}.pt2" for name in NAMES},
+        "programs": {name: f"{name}.pt2" for name in names(vipr)},
+        **(online_manifest(vipr) if hasattr(vipr, "online") else {}),
+    }
+
+
+def online_manifest(vipr: StreamingViPR) -> dict:
+    """How a runtime drives the online PE's programs."""
+    return {
+        "window": "frame by frame: apr_head on each frame's apr_encoder features; rpr on the zone features of the "
+                  "last two pairs (n-2, n-1), (n-1, n), its last output is the step (n-1 → n); pe_step carries the state",
+        "pe_inputs": "state (p, q, error, covariance, memory), the APR pose of frame n, the RPR step n-1 → n",
+        "pe_start": "at a stream's frame 1 (frame 0 only gives the first flow pair): p = z_p, q = z_q/|z_q|, error = 0, "
+                    "covariance = start_covariance (per block [P_ee, P_eb, P_bb], position then rotation), memory = 0",
+        "start_covariance": vipr.online.network.start(torch.zeros(1, 3, device=vipr.device), torch.tensor([[1.0, 0.0, 0.0, 0.0]], device=vipr.device))[3][0]
+                            .tolist(),
+        "memory_size": vipr.online.network.hidden,
+        "lookahead_frames": vipr.latency,
+        "latency_frames": vipr.latency,
+        "outputs": "pe_step: the new state, then the pose of frame n - lookahead_frames (p, q) and its covariance "
+                   "(2, 3, 3): position (world axes, m²) and rotation (rotation vector in the camera frame, rad²)",
     }
 
 
@@ -150,6 +190,9 @@ def export(vipr: StreamingViPR, out: str | Path, checkpoints: dict[str, str] | N
 
 
 def load_programs(folder: str | Path) -> dict[str, nn.Module]:
-    """The exported programs of ``folder`` as callable modules."""
+    """The exported programs of ``folder`` (as its manifest lists them) as callable modules."""
+    import json
+
     folder = Path(folder)
-    return {name: torch.export.load(folder / f"{name}.pt2").module() for name in NAMES}
+    programs = json.loads((folder / MANIFEST).read_text()).get("programs", {name: f"{name}.pt2" for name in NAMES})
+    return {name: torch.export.load(folder / file).module() for name, file in programs.items()}

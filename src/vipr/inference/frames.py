@@ -1,9 +1,9 @@
 """Frames of one camera stream for online inference: an image folder or a video file.
 
-Training decodes each image with :func:`vipr.data.images.load_rgb` (``cv2.imdecode`` to BGR,
+Training decodes each image with :func:`vipr.core.images.load_rgb` (``cv2.imdecode`` to BGR,
 ``cv2.resize`` with the area filter to the configured shorter side, BGR → RGB). Online, a frame
 is decoded once and then resized twice (for the APR and for the flow, which may use other sizes),
-so it uses :func:`~vipr.data.images.decode_bgr` and :func:`~vipr.data.images.resized_rgb`, the
+so it uses :func:`~vipr.core.images.decode_bgr` and :func:`~vipr.core.images.resized_rgb`, the
 two steps ``load_rgb`` is made of; tests/test_inference.py pins that they give ``load_rgb``'s bytes.
 """
 
@@ -18,8 +18,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
-# The same decoding and resizing as training (vipr.data.images.load_rgb is these two steps).
-from vipr.data.images import decode_bgr
+# The same decoding and resizing as training (vipr.core.images.load_rgb is these two steps).
+from vipr.core.images import decode_bgr
 from vipr.core.errors import ConfigError, DataError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")

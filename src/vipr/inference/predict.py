@@ -11,6 +11,12 @@ Outputs, chosen by suffix (several ``--out`` allowed):
   quaternion order, converted at this border, docs/design.md §2);
 * ``.csv``: ``sequence,frame,x,y,z,qw,qx,qy,qz`` (docs/design.md §5's predictions format).
 
+With the online PE, which gives each pose a covariance, ``<first --out's stem>_covariance.csv``
+beside the first output holds it: ``sequence,frame`` and the upper triangles of the position's
+(world axes, m²) and the rotation's (rotation vector in the camera frame, rad²) covariances
+(:data:`vipr.core.consistency.COVARIANCE_COLUMNS`), or ``--covariance FILE.csv``. The online PE
+writes frame t's pose once frame t+1 (look-ahead 1) or frame t (look-ahead 0) has been read.
+
 Frame t's pose is written once frame t+2 has been read (2 frames of latency); frame 0 and the
 last two frames get none, as no full window t-1 … t+2 contains them as frame t. A PE with a
 context of K > 3 frames adds K // 2 frames of latency and K // 2 uncovered frames at each end.
@@ -18,6 +24,7 @@ context of K > 3 frames adds K // 2 frames of latency and K // 2 uncovered frame
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -25,7 +32,9 @@ from pathlib import Path
 import torch
 
 from vipr.core.errors import ConfigError
+from vipr.core.files import is_disk_full, no_space
 from vipr.inference.frames import Frame, folder_frames, folder_images, video_frames
+from vipr.inference.online import open_stream
 from vipr.inference.streaming import StreamingPose, StreamingViPR, streaming_threads
 
 FORMATS = {".tum": "tum", ".txt": "tum", ".csv": "csv"}
@@ -90,34 +99,78 @@ def csv_text(results: list[tuple[Frame, StreamingPose]], sequence: str) -> str:
     return "\n".join([CSV_HEADER, *(csv_line(frame, pose, sequence) for frame, pose in results)]) + "\n"
 
 
+def covariance_line(frame: Frame, pose: StreamingPose, sequence: str) -> str:
+    from vipr.core.consistency import upper_triangle
+
+    values = upper_triangle(pose.covariance.double()).flatten().tolist()
+    return f"{sequence},{frame.index}," + ",".join(f"{value:.6e}" for value in values)
+
+
+def covariance_header() -> str:
+    from vipr.core.consistency import COVARIANCE_COLUMNS
+
+    return ",".join(("sequence", "frame", *COVARIANCE_COLUMNS))
+
+
 class PoseWriters:
-    """The ``--out`` files, each pose appended and flushed as it comes: a run stopped at any point
-    leaves every pose so far in complete lines, valid TUM or CSV."""
+    """The ``--out`` files (and the covariance CSV), each pose appended and flushed as it comes: a
+    run stopped at any point leaves every pose so far in complete lines, valid TUM or CSV."""
 
     def __init__(self, outputs: list[tuple[str, str]], sequence: str):
         self.sequence = sequence
         self.files = []
         for path, kind in outputs:
-            handle = open(Path(path).expanduser(), "w")
-            handle.write((TUM_HEADER if kind == "tum" else CSV_HEADER) + "\n")
-            handle.flush()
-            self.files.append((handle, kind))
+            path = Path(path).expanduser()
+            handle = open(path, "w")
+            self.files.append((handle, kind, path))
+            self._write(len(self.files) - 1, {"tum": TUM_HEADER, "csv": CSV_HEADER,
+                                              "covariance": covariance_header()}[kind])
 
     def __call__(self, frame: Frame, pose: StreamingPose) -> None:
-        for handle, kind in self.files:
-            handle.write((tum_line(frame, pose) if kind == "tum" else csv_line(frame, pose, self.sequence)) + "\n")
+        for index, (_, kind, _) in enumerate(self.files):
+            if kind == "tum":
+                line = tum_line(frame, pose)
+            elif kind == "csv":
+                line = csv_line(frame, pose, self.sequence)
+            else:
+                line = covariance_line(frame, pose, self.sequence)
+            self._write(index, line)
+
+    def _write(self, index: int, line: str) -> None:
+        handle, _, path = self.files[index]
+        complete = handle.tell()
+        try:
+            handle.write(line + "\n")
             handle.flush()
+        except OSError as error:
+            if not is_disk_full(error):
+                raise
+            # A full disk may have taken part of the line: cut the file back to its complete lines.
+            self.files[index] = (_discard(handle), self.files[index][1], path)
+            os.truncate(path, complete)
+            raise no_space(path) from None
 
     def close(self) -> None:
-        for handle, _ in self.files:
-            handle.close()
+        for handle, _, _ in self.files:
+            if handle is not None:
+                handle.close()
+
+
+def _discard(handle):
+    """Close ``handle`` without flushing what its buffer still holds (the disk has no room for it)."""
+    try:
+        os.close(handle.fileno())
+        handle.close()
+    except OSError:
+        pass
+    return None
 
 
 def predict(*, images: str | None, video: str | None, pe_checkpoint: str, apr_checkpoint: str | None = None,
             rpr_checkpoint: str | None = None, flow_weights: str | None = None, outputs: list[str],
             pattern: str | None = None, fps: float | None = None, sequence: str | None = None, device: str = "cpu",
             on_bad_frame: str = "stop", progress: bool = True, threads: int | None = None,
-            overlap: bool = True) -> None:
+            overlap: bool = True, covariance: str | None = None) -> None:
     """Streaming ViPR over the frames of ``images`` (a folder) or ``video``, poses written to
     ``outputs`` as they come, with ``threads`` torch intra-op threads (default:
     :func:`~vipr.inference.streaming.streaming_threads`)."""
@@ -132,8 +185,15 @@ def predict(*, images: str | None, video: str | None, pe_checkpoint: str, apr_ch
     if threads is not None and threads < 1:
         raise ConfigError(f"--threads {threads}: expected 1 or more")
     torch.set_num_threads(threads or streaming_threads(device, overlap))
-    vipr = StreamingViPR.from_checkpoints(pe_checkpoint, apr_checkpoint, rpr_checkpoint, device=device,
-                                          flow_weights=flow_weights, overlap=overlap)
+    vipr = open_stream(pe_checkpoint, apr_checkpoint, rpr_checkpoint, device=device, flow_weights=flow_weights,
+                       overlap=overlap)
+    gives_covariance = hasattr(vipr, "online")
+    if covariance is not None and not gives_covariance:
+        raise ConfigError(f"--covariance {covariance}: the PE at {pe_checkpoint} gives no covariance (the online PE does)")
+    if gives_covariance:
+        covariance = covariance or str(Path(outputs[0]).with_name(Path(outputs[0]).stem + "_covariance.csv"))
+        formats.append((covariance, "covariance"))
+        outputs = [*outputs, covariance]
     writers = PoseWriters(formats, sequence or (source.name if images else source.stem))
     try:
         results = stream_poses(vipr, frames, on_pose=writers, progress=progress)

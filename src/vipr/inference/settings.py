@@ -22,7 +22,7 @@ class InputSettings:
 
     Attributes:
         short_side: APR frames are resized so that their shorter side has this length (area
-            filter, :func:`vipr.data.images.load_rgb`); None keeps the size.
+            filter, :func:`vipr.core.images.load_rgb`); None keeps the size.
         crop: side of the APR's centre crop (``WindowAugmentation(train=False)``); None: the whole
             resized frame.
         flow: the RPR run's flow section (backend, weights, options, its own short_side and crop,
@@ -56,9 +56,9 @@ def input_settings(apr_checkpoint: str | Path, rpr_checkpoint: str | Path) -> In
                          image_size=tuple(size) if size else None)
 
 
-def pe_stage_checkpoints(pe_checkpoint: str | Path) -> tuple[str, str]:
-    """The APR and RPR checkpoints the PE at ``pe_checkpoint`` was trained on."""
-    settings = stage_settings(pe_checkpoint, "pe", key="pe_checkpoint")
+def pe_stage_checkpoints(pe_checkpoint: str | Path, stage: str = "pe") -> tuple[str, str]:
+    """The APR and RPR checkpoints the PE (``stage``: ``pe`` or ``pe_online``) at ``pe_checkpoint`` was trained on."""
+    settings = stage_settings(pe_checkpoint, stage, key="pe_checkpoint")
     apr, rpr = settings.get("apr_checkpoint"), settings.get("rpr_checkpoint")
     if not apr or not rpr:
         raise ConfigError(f"pe_checkpoint {pe_checkpoint}: it names no APR/RPR checkpoint; give --apr_checkpoint "

@@ -39,13 +39,13 @@ import numpy as np
 import torch
 
 from vipr.core.errors import ConfigError
-from vipr.data.images import resized_rgb
+from vipr.core.images import resized_rgb
 from vipr.data.records import CENTRE
 from vipr.flow.backend import FlowBackend
 from vipr.flow.preprocessing import FlowPreprocessing
 from vipr.flow.zones import ZONES, zone_features
 from vipr.inference.settings import InputSettings, input_settings, pe_stage_checkpoints
-from vipr.inference.stages import EncoderStage, HeadsStage, PEStage, RPRStage
+from vipr.inference.deployable import DeployedEncoder, DeployedHeads, DeployedPE, DeployedRPR
 from vipr.stages.apr import APRModule
 from vipr.stages.checkpoints import load_stage
 from vipr.stages.pe import PEModule
@@ -67,11 +67,14 @@ def streaming_threads(device: str | torch.device = "cpu", overlap: bool = True) 
 @dataclass(frozen=True)
 class StreamingPose:
     """The pose of frame ``frame`` (its index in the stream): ``position (3,)`` metres, camera
-    centre in the world; ``quaternion (4,)`` (w, x, y, z), unit, camera-to-world."""
+    centre in the world; ``quaternion (4,)`` (w, x, y, z), unit, camera-to-world; and, from a
+    method that gives one (the online PE), ``covariance (2, 3, 3)``: the position's (world axes,
+    m²) and the rotation's (rotation vector in the camera frame, rad²)."""
 
     frame: int
     position: torch.Tensor
     quaternion: torch.Tensor
+    covariance: torch.Tensor | None = None
 
 
 class StreamingViPR:
@@ -95,6 +98,10 @@ class StreamingViPR:
                 print(pose.frame, pose.position, pose.quaternion)
     """
 
+    #: The PE's stage module and stage tag (the online PE's subclass has its own).
+    pe_class: type = PEModule
+    pe_stage: str = "pe"
+
     def __init__(self, apr, rpr, pe, settings: InputSettings, *, device: str | torch.device = "cpu",
                  flow_backend: FlowBackend | None = None, overlap: bool = True):
         if getattr(apr.hparams, "frames", 3) != 3:
@@ -103,10 +110,10 @@ class StreamingViPR:
         self.settings = settings
         self.modules = (apr, rpr, pe)  # the stage modules, e.g. for vipr.inference.window
         self.checkpoints: dict[str, str] = {}  # where they came from (set by from_checkpoints)
-        self.encoder = EncoderStage(apr).to(self.device).eval()
-        self.heads = HeadsStage(apr).to(self.device).eval()
-        self.rpr = RPRStage(rpr).to(self.device).eval()
-        self.pe = PEStage(pe).to(self.device).eval()
+        self.encoder = DeployedEncoder(apr).to(self.device).eval()
+        self.heads = DeployedHeads(apr).to(self.device).eval()
+        self.rpr = DeployedRPR(rpr).to(self.device).eval()
+        self.pe = DeployedPE(pe).to(self.device).eval()
         self.context = int(getattr(getattr(pe, "hparams", None), "context", 3))
         #: Frames between the newest frame and the frame whose pose is output.
         self.latency = LATENCY_FRAMES + (self.context // 2 if self.context > 3 else 0)
@@ -127,9 +134,9 @@ class StreamingViPR:
 
         ``flow_weights`` replaces the RPR run's flow weights path (a FlowNet2-S file that has moved).
         """
-        pe = load_stage(pe_checkpoint, PEModule, key="pe_checkpoint")
+        pe = load_stage(pe_checkpoint, cls.pe_class, key="pe_checkpoint")
         if apr_checkpoint is None or rpr_checkpoint is None:
-            trained_on = pe_stage_checkpoints(pe_checkpoint)
+            trained_on = pe_stage_checkpoints(pe_checkpoint, cls.pe_stage)
             apr_checkpoint, rpr_checkpoint = apr_checkpoint or trained_on[0], rpr_checkpoint or trained_on[1]
         apr = load_stage(apr_checkpoint, APRModule, key="apr_checkpoint")
         rpr = load_stage(rpr_checkpoint, RPRModule, key="rpr_checkpoint")
@@ -235,13 +242,7 @@ class StreamingViPR:
         with ``overlap`` they run in a second thread while it runs (OpenCV and torch release the
         GIL), and the pose is ready when both are.
         """
-        if not isinstance(bgr, np.ndarray) or bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
-            shape = getattr(bgr, "shape", type(bgr).__name__)
-            raise ValueError(f"frame must be a (H, W, 3) uint8 BGR array, got {shape}")
-        index = self.frames_seen
-        self.frames_seen += 1
-        flow_frame = self.flow_input(bgr)
-        image = self.encoder_input(bgr)
+        index, flow_frame, image = self.arrive(bgr)
         if self.executor is None:
             result = self._flow_and_estimate(index, flow_frame)
             features = self.encoder(image)[0]
@@ -251,6 +252,15 @@ class StreamingViPR:
             result = pending.result()
         self.features.append(features)
         return result
+
+    def arrive(self, bgr: np.ndarray) -> tuple[int, torch.Tensor, torch.Tensor]:
+        """A new frame ``(H, W, 3)`` uint8 BGR: its index in the stream, and its flow and encoder inputs."""
+        if not isinstance(bgr, np.ndarray) or bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
+            shape = getattr(bgr, "shape", type(bgr).__name__)
+            raise ValueError(f"frame must be a (H, W, 3) uint8 BGR array, got {shape}")
+        index = self.frames_seen
+        self.frames_seen += 1
+        return index, self.flow_input(bgr), self.encoder_input(bgr)
 
     def close(self) -> None:
         """Stop the overlap thread (also at exit)."""

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from vipr.data.augmentation import WindowAugmentation
-from vipr.data.images import resized_rgb
+from vipr.core.images import resized_rgb
 from vipr.data.records import CENTRE
 from vipr.flow.backend import FlowBackend
 from vipr.flow.preprocessing import FlowPreprocessing

@@ -26,7 +26,7 @@ from torch import nn
 
 from vipr.core.geometry import (
     quaternion_conjugate,
-    quaternion_hemisphere,
+    quaternion_log,
     quaternion_multiply,
     quaternion_normalize,
     quaternion_rotate,
@@ -61,15 +61,6 @@ def pose_estimation_inputs(p: torch.Tensor, q: torch.Tensor, dp: torch.Tensor, d
     _check(p, q, dp, dq, frames=3)
     q_unit = quaternion_normalize(q)
     return torch.cat([p, q_unit, quaternion_rotate(q_unit, dp), quaternion_normalize(dq)], dim=-1)
-
-
-def _rotation_vector(q: torch.Tensor) -> torch.Tensor:
-    """Rotation vectors ``(*, 3)`` of unit quaternions ``(*, 4)`` (angle in [0, π])."""
-    q = quaternion_hemisphere(q)
-    sine = q[..., 1:].norm(dim=-1, keepdim=True)
-    angle = 2.0 * torch.atan2(sine, q[..., :1])
-    # angle / sin(angle / 2) → 2 as the angle → 0.
-    return q[..., 1:] * torch.where(sine > 1e-8, angle / sine.clamp_min(1e-8), torch.full_like(sine, 2.0))
 
 
 def relative_pose_votes(p: torch.Tensor, q: torch.Tensor, dp: torch.Tensor, dq: torch.Tensor,
@@ -120,7 +111,7 @@ def relative_pose_votes(p: torch.Tensor, q: torch.Tensor, dp: torch.Tensor, dq: 
     composed = torch.cat([identity, scan], dim=1)
     carried = quaternion_multiply(quaternion_multiply(q_unit, quaternion_conjugate(composed)), composed[:, centre:centre + 1])
     offset = quaternion_multiply(quaternion_conjugate(q_unit[:, centre:centre + 1]).expand_as(carried), carried)
-    orientation_vote = _rotation_vector(quaternion_normalize(offset))
+    orientation_vote = quaternion_log(quaternion_normalize(offset))
     votes = torch.cat([position_vote, orientation_vote, path], dim=-1) * mask[..., None]
     return torch.cat([votes, mask[..., None]], dim=-1)
 

@@ -34,8 +34,8 @@ from typing import Any
 import torch
 from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
 
-from vipr.core.errors import ConfigError, ViprError
-from vipr.core.files import TEMP_PREFIX
+from vipr.core.errors import ConfigError, NonFiniteError
+from vipr.core.files import TEMP_PREFIX, is_disk_full, no_space
 from vipr.core.weights import UnreadableWeights
 from vipr.stages.checkpoints import check_stage, read_checkpoint, stage_of_class
 
@@ -48,10 +48,6 @@ BACKUP_SUFFIX = ".previous"
 HPC_PREFIX = "hpc_ckpt_"
 # A temp file older than this belongs to a writer that was killed (a save takes seconds).
 STALE_TEMP_SECONDS = 600.0
-
-
-class NonFiniteError(ViprError):
-    """A loss, gradient or weight is NaN or infinite (the CLI prints it and exits 2)."""
 
 
 def non_finite_tensors(state_dict: dict[str, Any]) -> list[str]:
@@ -127,8 +123,11 @@ class AtomicCheckpointIO(CheckpointIO):
             if self.keep_previous and path.exists() and not path.name.startswith(HPC_PREFIX):
                 self._keep_previous(path)
             os.replace(temp, path)
-        except BaseException:
+        except BaseException as error:
             temp.unlink(missing_ok=True)
+            if is_disk_full(error):
+                # The published checkpoint (and its .previous) are untouched.
+                raise no_space(path) from None
             raise
         _fsync_folder(path.parent)
 
@@ -210,13 +209,15 @@ def resolve_ckpt_path(trainer, command: str, ckpt_path: str | None) -> str | Non
     return ckpt_path
 
 
-def check_checkpoint_stage(ckpt_path: str | Path, model_config) -> None:
-    """ConfigError unless ``ckpt_path`` is a readable weights-only checkpoint of the configured model's stage.
+def check_checkpoint_stage(ckpt_path: str | Path, model_config) -> dict:
+    """``ckpt_path`` read (tensors mapped, not read); ConfigError unless it is a readable weights-only
+    checkpoint of the configured model's stage.
 
     ``model_config`` is the ``model`` section of the parsed config (``class_path`` + ``init_args``);
     a model class without a ``stage`` (not a vipr stage) is not checked beyond the load.
     """
-    checkpoint = read_checkpoint(ckpt_path, key="ckpt_path")
+    checkpoint = read_checkpoint(ckpt_path, key="ckpt_path", mmap=True)
     stage = stage_of_class(model_config.get("class_path") if model_config is not None else None)
     if stage:
         check_stage(checkpoint, stage, key="ckpt_path", path=ckpt_path)
+    return checkpoint

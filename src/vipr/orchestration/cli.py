@@ -15,6 +15,7 @@ import os
 import sys
 
 from vipr.core.errors import TrainingInterrupted, ViprError
+from vipr.core.files import is_disk_full, no_space
 from vipr.orchestration.commands import TOOLS, is_streaming_predict, run_tool
 from vipr.orchestration.parsing import check_config_files
 
@@ -63,6 +64,12 @@ def main(argv: list[str] | None = None) -> int:
         return 128 + error.signal_number
     except ViprError as error:
         print(f"vipr: error: {error}", file=sys.stderr)
+        return 2
+    except OSError as error:
+        # A write with no space left that no vipr code wrapped (a logger's file, a library's cache).
+        if not is_disk_full(error):
+            raise
+        print(f"vipr: error: {no_space(error.filename or '.')}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("vipr: interrupted", file=sys.stderr)

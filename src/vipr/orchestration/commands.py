@@ -18,6 +18,7 @@ from typing import Literal
 from vipr.core.errors import ConfigError
 from vipr.orchestration import parsing
 from vipr.orchestration.parsing import ToolParser, split_overrides
+from vipr.orchestration.ranges import check_options
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,7 @@ def declare_fuse(parser: ToolParser) -> None:
 
 def run_fuse(options) -> None:
     from vipr.baselines.fusion import fuse_runs, parse_lag
-    from vipr.baselines.noise import NoiseModel
+    from vipr.core.noise import NoiseModel
 
     lag = parse_lag(options.lag)
     noise = NoiseModel.read(options.noise) if options.noise else None
@@ -133,10 +134,9 @@ def declare_export(parser: ToolParser) -> None:
 
 def run_export(options) -> None:
     from vipr.inference.export import MANIFEST, export, export_onnx
-    from vipr.inference.streaming import StreamingViPR
+    from vipr.inference.online import open_stream
 
-    vipr = StreamingViPR.from_checkpoints(options.pe_checkpoint, options.apr_checkpoint, options.rpr_checkpoint,
-                                          device=options.device)
+    vipr = open_stream(options.pe_checkpoint, options.apr_checkpoint, options.rpr_checkpoint, device=options.device)
     paths = (export_onnx if options.format == "onnx" else export)(vipr, options.out, vipr.checkpoints)
     print(f"vipr export: {', '.join(str(path) for path in paths.values())} and {Path(options.out) / MANIFEST}")
 
@@ -157,6 +157,8 @@ def declare_predict(parser: ToolParser) -> None:
     parser.add_argument("--fps", type=float | None, default=None,
                         help="with --images: frame rate for TUM timestamps (default: the frame index in seconds, "
                              "the convention of the report's TUM files)")
+    parser.add_argument("--covariance", type=str | None, default=None,
+                        help="with the online PE: the covariance CSV (default: <first --out's stem>_covariance.csv)")
     parser.add_argument("--on_bad_frame", type=Literal["stop", "skip"], default="stop",
                         help="an unreadable image file: stop with an error naming it (the poses so far are kept), "
                              "or skip it with a warning")
@@ -173,13 +175,13 @@ def declare_predict(parser: ToolParser) -> None:
 def run_predict(options) -> None:
     from vipr.inference.predict import predict
 
-    if (options.images is None) == (options.video is None):
-        raise ConfigError("vipr predict: give one of --images DIR and --video FILE")
+    if bool(options.images) == bool(options.video):  # neither, both, or an empty path
+        raise ConfigError("vipr predict: give one of --images DIR and --video FILE (a non-empty path)")
     predict(images=options.images, video=options.video, pe_checkpoint=options.pe_checkpoint,
             apr_checkpoint=options.apr_checkpoint, rpr_checkpoint=options.rpr_checkpoint,
             flow_weights=options.flow_weights, outputs=options.out, pattern=options.pattern, fps=options.fps,
             sequence=options.sequence, device=options.device, on_bad_frame=options.on_bad_frame,
-            threads=options.threads, overlap=options.overlap)
+            threads=options.threads, overlap=options.overlap, covariance=options.covariance)
 
 
 # -- vipr pipeline, vipr sweep -----------------------------------------------------------------
@@ -252,7 +254,9 @@ def run_tool(name: str, args: list[str]) -> None:
     tool = STREAMING_PREDICT if name == "predict" else TOOLS[name]
     parser = tool_parser(name, tool)
     own, overrides = split_overrides(parser, args) if tool.passes_overrides else (args, [])
-    options = parser.instantiate_classes(parser.parse_args(own))
+    parsed = parser.parse_args(own)
+    check_options(parsed)  # every value in its range before any work (vipr.orchestration.ranges)
+    options = parser.instantiate_classes(parsed)
     if tool.passes_overrides:
         tool.run(options, overrides)
     else:

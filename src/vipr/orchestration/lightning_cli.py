@@ -24,23 +24,27 @@ import signal
 import sys
 from pathlib import Path
 
+import lightning.pytorch
 from jsonargparse import set_parsing_settings
 from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
-from lightning.pytorch.utilities.exceptions import SIGTERMException
+from lightning.pytorch.utilities.exceptions import MisconfigurationException, SIGTERMException
 
 from vipr.callbacks import NonFiniteGuard, ResumeCheckpoint
-from vipr.core.errors import TrainingInterrupted, ViprError
+from vipr.core.errors import ConfigError, TrainingInterrupted, ViprError
+from vipr.core.files import atomic_write_text
 from vipr.data.settings import DatasetSettings
 from vipr.orchestration.checkpoint_io import AtomicCheckpointIO, check_checkpoint_stage, resolve_ckpt_path
 from vipr.orchestration.loggers import RunImages, default_loggers
 from vipr.orchestration.parsing import OneLineErrors
+from vipr.orchestration.ranges import check_options
 
 # Applied before any --config: what every stage shares.
 DEFAULTS = Path(__file__).with_name("defaults.yaml")
 COMMANDS = ("fit", "validate", "test", "predict")
+LIGHTNING = Path(lightning.pytorch.__file__).parents[1]
 
 
 class RunFolderSaveConfig(SaveConfigCallback):
@@ -53,8 +57,12 @@ class RunFolderSaveConfig(SaveConfigCallback):
         folder = Path(trainer.default_root_dir if stage == "fit" else trainer.log_dir)
         if trainer.is_global_zero:
             folder.mkdir(parents=True, exist_ok=True)
-            self.parser.save(self.config, str(folder / self.config_filename), skip_none=False,
-                             overwrite=True, multifile=self.multifile)
+            path = folder / self.config_filename
+            if self.multifile:
+                self.parser.save(self.config, str(path), skip_none=False, overwrite=True, multifile=True)
+            else:
+                # Atomic: a full disk leaves the previous config.yaml, and names the file (DiskFull).
+                atomic_write_text(path, self.parser.dump(self.config, skip_none=False))
         self.already_saved = True
 
 
@@ -63,6 +71,17 @@ class ViprArgumentParser(OneLineErrors, LightningArgumentParser):
 
 
 class ViprCLI(LightningCLI):
+    def __init__(self, *args, only: str | None = None, **kwargs) -> None:
+        # The one subcommand the arguments name: only its parser is built. Each subcommand's
+        # parser introspects the trainer, the stages and the callbacks anew, a large part of a
+        # command's start-up, and a command only ever parses its own.
+        self.only = only
+        super().__init__(*args, **kwargs)
+
+    def subcommands(self) -> dict[str, set[str]]:  # a staticmethod in Lightning, called as self.subcommands()
+        every = LightningCLI.subcommands()
+        return {self.only: every[self.only]} if self.only in every else every
+
     def add_arguments_to_parser(self, parser) -> None:
         # The dataset section every stage of a dataset shares (configs/datasets/), handed to
         # the data module's `dataset` argument (a data module without one ignores it).
@@ -75,6 +94,12 @@ class ViprCLI(LightningCLI):
         parser.add_lightning_class_args(ResumeCheckpoint, "checkpoint")
         # Always present too: a NaN/Inf loss or gradient stops (or skips) its step, named.
         parser.add_lightning_class_args(NonFiniteGuard, "nonfinite")
+
+    def parse_arguments(self, parser, args) -> None:
+        super().parse_arguments(parser, args)
+        # Every value in its range before anything is seeded or built (vipr.orchestration.ranges).
+        subcommand = self.config.get("subcommand")
+        check_options(self.config[subcommand] if subcommand else self.config)
 
     def instantiate_trainer(self, **kwargs):
         trainer_config = self._get(self.config_init, "trainer", default={})
@@ -98,7 +123,10 @@ class ViprCLI(LightningCLI):
         if not any(isinstance(plugin, CheckpointIO) for plugin in plugins):
             trainer_config["plugins"] = [*plugins, AtomicCheckpointIO()]
         # Lightning's own instantiate_trainer, with the callback list decided above.
-        return self._instantiate_trainer({**trainer_config, **kwargs}, callbacks)
+        try:
+            return self._instantiate_trainer({**trainer_config, **kwargs}, callbacks)
+        except MisconfigurationException as error:
+            raise ConfigError(f"trainer: {error}") from None
 
     def instantiate_classes(self) -> None:
         # jsonargparse wraps an error raised in a model's or data module's __init__ (a
@@ -115,18 +143,39 @@ class ViprCLI(LightningCLI):
 
     def _parse_ckpt_path(self) -> None:
         # Lightning reads an explicit ckpt_path here (weights-only) and replaces the configured
-        # model class and arguments by the checkpoint's own: a fit of the APR given an RPR
-        # checkpoint would silently train an RPR. Refuse another stage's checkpoint first,
-        # and a missing, pickled or unreadable file with a one-line error.
+        # model class and arguments by the checkpoint's own (for test, validate and predict): a
+        # fit of the APR given an RPR checkpoint would silently train an RPR. Refuse another
+        # stage's checkpoint first, and a missing, pickled or unreadable file with a one-line error.
         subcommand = self.config.get("subcommand")
         ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
+        checkpoint = None
         if ckpt_path is not None and ckpt_path not in ("last", "best", "hpc"):
-            check_checkpoint_stage(ckpt_path, self.config[subcommand].get("model"))
-        super()._parse_ckpt_path()
+            checkpoint = check_checkpoint_stage(ckpt_path, self.config[subcommand].get("model"))
+        if subcommand == "fit" or checkpoint is None:
+            # A resume builds the model from the config, as `--ckpt_path last` does, so that a changed
+            # argument is refused by name when the checkpoint loads (vipr.stages.checkpoints.check_resume)
+            # rather than silently replaced by the checkpoint's.
+            return
+        # Lightning's own step (LightningCLI._parse_ckpt_path) on the checkpoint read once above,
+        # its tensors mapped rather than read: only the hyperparameters are wanted here.
+        hparams = dict(checkpoint.get("hyper_parameters", {}))
+        hparams.pop("_instantiator", None)
+        if not hparams:
+            return
+        if "_class_path" in hparams:
+            hparams = {"class_path": hparams.pop("_class_path"), "dict_kwargs": hparams}
+        self.config = self.parser.parse_object({subcommand: {"model": hparams}}, self.config)
 
     def _run_subcommand(self, subcommand: str) -> None:
         try:
-            super()._run_subcommand(subcommand)
+            try:
+                super()._run_subcommand(subcommand)
+            except (MisconfigurationException, ValueError) as error:
+                # A combination Lightning refuses once the loops start (ranges.py checks each value):
+                # its MisconfigurationException, or a ValueError raised in Lightning's own code.
+                if not isinstance(error, MisconfigurationException) and not raised_in_lightning(error):
+                    raise
+                raise ConfigError(f"trainer: {' '.join(str(error).split())}") from None
         except ViprError:
             # A configuration or data error before anything was trained: the run folder this
             # command made holds only its logs and an empty wandb run, so it goes.
@@ -155,6 +204,14 @@ class ViprCLI(LightningCLI):
         return kwargs
 
 
+def raised_in_lightning(error: BaseException) -> bool:
+    """Whether ``error`` was raised by Lightning's own code (the innermost frame is in its package)."""
+    frame = error.__traceback__
+    while frame is not None and frame.tb_next is not None:
+        frame = frame.tb_next
+    return frame is not None and Path(frame.tb_frame.f_code.co_filename).is_relative_to(LIGHTNING)
+
+
 def run_lightning_cli(args: list[str] | None, run: bool = True):
     """Run LightningCLI on ``args`` (``fit --config …``), or on ``sys.argv`` when None.
 
@@ -165,6 +222,8 @@ def run_lightning_cli(args: list[str] | None, run: bool = True):
     # "omegaconf+" resolves ${...} once all --config files are merged, so an overlay can refer
     # to a key that another file sets; written as ${trainer.max_epochs}, without the subcommand.
     set_parsing_settings(omegaconf_absolute_to_relative_paths=True)
+    words = sys.argv[1:] if args is None else args
+    only = words[0] if run and words and words[0] in COMMANDS else None
     try:
         return ViprCLI(
             LightningModule,
@@ -177,13 +236,14 @@ def run_lightning_cli(args: list[str] | None, run: bool = True):
             parser_kwargs={
                 "parser_mode": "omegaconf+",
                 "prog": "vipr",
-                **({command: {"default_config_files": [str(DEFAULTS)]} for command in COMMANDS}
+                **({command: {"default_config_files": [str(DEFAULTS)]} for command in ((only,) if only else COMMANDS)}
                    if run else {"default_config_files": [str(DEFAULTS)]}),
             },
             run=run,
             # The optimiser and scheduler are the stages' own arguments (model.optimizer,
             # model.lr_scheduler): their parameter groups learn at different rates.
             auto_configure_optimizers=False,
+            only=only,
         )
     except SIGTERMException:
         # Raised by Lightning's loops between batches, where a fit wrote last.ckpt first

@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import yaml
@@ -25,10 +26,33 @@ NOISE = ("Does not validate against any of the", "Subtypes:", "Errors:", "Expect
          "Given value type:", "Given value: Namespace(")
 
 
+# What jsonargparse adds about the other types a value could have had (a callable's class path, a
+# tensor subclass, an import path): nothing the user asked about.
+ALTERNATIVES = (
+    r"Type typing\.Callable\[.*?\] expects a function or a callable class: ",
+    r"Expected a path but [^;]* either not accessible or invalid; ",
+    r"; Expected a dot import path string: [^;]*",
+    r"; Not a valid subclass of \w+",
+    r"; Subclass types expect one of: .*?(?=; Given value)",
+    r"\. Got value: Namespace\(.*?\)\)(?=;)",
+)
+LONGEST = 400
+# Class paths that moved (docs/design.md §8): a config written for the old one is told the new one.
+MOVED = {
+    "vipr.data.stage_inputs.": "vipr.stages.pe_inputs.",
+    "vipr.data.tracks.": "vipr.stages.pe_tracks.",
+}
+
+
 def condensed_parse_error(message: str) -> str:
     """jsonargparse's multi-line type errors as one line: the key, what was expected, the value given."""
     lines = [line.strip().lstrip("- ").strip() for line in message.splitlines()]
-    return "; ".join(line for line in lines if line and not line.startswith(NOISE)).replace(":;", ":")
+    line = "; ".join(line for line in lines if line and not line.startswith(NOISE)).replace(":;", ":")
+    for pattern in ALTERNATIVES:
+        line = re.sub(pattern, "", line)
+    line = line if len(line) <= LONGEST else line[:LONGEST - 1] + "…"
+    moved = [f"{old}… is now {new}…" for old, new in MOVED.items() if old in message]
+    return "; ".join([line, *moved])
 
 
 class OneLineErrors:

@@ -12,8 +12,8 @@ and the stage plan (``configs/pipelines/quickstart.yaml``) gives each stage its 
 relative to the plan) and optional extra ``arguments``::
 
     apr: {configs: [../apr_quickstart.yaml]}
-    pe_no_remedy: {configs: [../pe_quickstart.yaml], arguments: [--data.init_args.remedy, none]}
-    fusion_ekf: true                       # the classical EKF fusion of the apr and rpr runs
+    pe_votes: {configs: [../pe_votes_quickstart.yaml], arguments: [--trainer.max_epochs, "10"]}
+    fusion_ekf: true                       # the classical EKF fusion of the apr and rpr runs (lag 1)
 
 Every stage runs ``vipr fit`` then ``vipr test`` into its own run folder ``<out>/<stage>``, with
 the pipeline's dataset section (written to ``<out>/dataset.yaml``) and, for the stages that build
@@ -69,10 +69,12 @@ class Stages:
 
     Attributes:
         apr, rpr: the two stages everything else builds on.
-        pe, pe_no_remedy, pe_project, e2e: trained from the APR and RPR checkpoints
-            (``pe_project``: the project's PE beside the paper's in the paper-settings pipelines).
+        pe, pe_no_remedy, pe_project, pe_votes, pe_online, e2e: trained from the APR and RPR
+            checkpoints (``pe``: the paper's PE; ``pe_project``: the paper's inputs with the
+            project's residual and remedy; ``pe_votes``, ``pe_online``: the project's PEs).
         posenet, apr_lstm: the baselines of Table 1.
-        fusion_ekf: the classical EKF fusion of the tested APR and RPR runs.
+        fusion_ekf, fusion_ekf_causal, fusion_ekf_rts: the classical EKF fusion of the tested APR
+            and RPR runs at a lag of 1 frame, 0 frames, and over the whole sequence (RTS).
     """
 
     apr: StagePlan | None = None
@@ -80,22 +82,30 @@ class Stages:
     pe: StagePlan | None = None
     pe_no_remedy: StagePlan | None = None
     pe_project: StagePlan | None = None
+    pe_online: StagePlan | None = None
+    pe_votes: StagePlan | None = None
     e2e: StagePlan | None = None
     posenet: StagePlan | None = None
     apr_lstm: StagePlan | None = None
     fusion_ekf: bool = False
+    fusion_ekf_causal: bool = False
+    fusion_ekf_rts: bool = False
 
     def planned(self) -> dict[str, StagePlan | None]:
         """The stages to run, in order: APR and RPR, the stages built on them, the baselines
-        (``fusion_ekf`` has no plan: None)."""
-        order = ("apr", "rpr", "pe", "pe_no_remedy", "pe_project", "e2e", "fusion_ekf", "posenet", "apr_lstm")
-        return {name: getattr(self, name) if name != "fusion_ekf" else None for name in order
-                if (self.fusion_ekf if name == "fusion_ekf" else getattr(self, name) is not None)}
+        (the fusion stages have no plan: None)."""
+        order = ("apr", "rpr", "pe", "pe_no_remedy", "pe_project", "pe_online", "pe_votes", "e2e",
+                 *FUSION_LAGS, "posenet", "apr_lstm")
+        return {name: None if name in FUSION_LAGS else getattr(self, name) for name in order
+                if (getattr(self, name) if name in FUSION_LAGS else getattr(self, name) is not None)}
 
 
 # Where each stage built on the APR and RPR takes their checkpoints.
-STAGE_INPUTS = {"pe": "data", "pe_no_remedy": "data", "pe_project": "data", "e2e": "model"}
-BUILT_ON_STAGES = (*STAGE_INPUTS, "fusion_ekf")
+STAGE_INPUTS = {"pe": "data", "pe_no_remedy": "data", "pe_project": "data", "pe_online": "data", "pe_votes": "data",
+                "e2e": "model"}
+# The fusion stages and their lags (None: the RTS smoother over the whole sequence).
+FUSION_LAGS = {"fusion_ekf": 1, "fusion_ekf_causal": 0, "fusion_ekf_rts": None}
+BUILT_ON_STAGES = (*STAGE_INPUTS, *FUSION_LAGS)
 
 
 def report_options(parser) -> None:
@@ -312,10 +322,11 @@ def finish_wandb_run() -> None:
 def run_stage(pipeline: Pipeline, stage: str) -> str:
     """Fit (or resume) and test one stage; returns what was done."""
     folder = pipeline.out / stage
-    if stage == "fusion_ekf":
+    if stage in FUSION_LAGS:
         from vipr.baselines.fusion import fuse_runs
 
-        fuse_runs(pipeline.out / "apr", pipeline.out / "rpr", folder, dataset=pipeline.dataset.identity())
+        fuse_runs(pipeline.out / "apr", pipeline.out / "rpr", folder, lag=FUSION_LAGS[stage],
+                  dataset=pipeline.dataset.identity())
         atomic_write_json(folder / "done.json", {"stage": stage, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
         return "fused"
     arguments = pipeline.stage_arguments(stage)

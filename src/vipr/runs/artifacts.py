@@ -125,12 +125,25 @@ def ground_truth(root: str | Path, format: str, scenes: list[str] | None) -> dic
 
 
 def ground_truth_streams(root: str | Path, format: str, scenes: list[str] | None) -> dict:
-    """sequence → (positions, quaternions, timestamps, camera name) of the test split."""
+    """sequence → (positions, quaternions, timestamps, camera name, frame rate in Hz or None) of the test split."""
     from vipr.data.readers import read_sequences
 
     truth = {}
     for sequence in read_sequences(Path(root), format, "test", scenes):
         timestamps = (sequence.timestamps if sequence.timestamps is not None
                       else torch.arange(len(sequence), dtype=torch.float64))
-        truth[sequence.name] = (sequence.positions, sequence.quaternions, timestamps, sequence.camera)
+        truth[sequence.name] = (sequence.positions, sequence.quaternions, timestamps, sequence.camera,
+                                frame_rate(sequence))
     return truth
+
+
+def frame_rate(sequence) -> float | None:
+    """A stream's frames per second: as its dataset states it (the synthetic ``sequences.json``), else
+    from its timestamps' median spacing, else None."""
+    stated = sequence.metadata.get("frame_rate_hz")
+    if stated:
+        return float(stated)
+    if sequence.timestamps is not None and len(sequence.timestamps) > 1:
+        spacing = float(torch.diff(sequence.timestamps.double()).median())
+        return 1.0 / spacing if spacing > 0 else None
+    return None

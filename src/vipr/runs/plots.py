@@ -15,12 +15,8 @@ from vipr.core.errors import ConfigError
 from vipr.core.files import atomic_write_bytes
 from vipr.core.geometry import orientation_error_deg, position_error, relative_pose
 from vipr.runs.artifacts import MethodRun
+from vipr.runs.methods import label
 
-METHOD_TITLES = {
-    "posenet": "PoseNet", "apr": "APR-only", "apr_lstm": "APR+LSTM", "vipr": "ViPR",
-    "vipr_no_remedy": "ViPR (no remedy)", "vipr_project": "ViPR (residual, remedy)", "e2e": "ViPR E2E", "fusion_ekf": "EKF fusion",
-    "fusion_ekf_causal": "EKF (causal)", "fusion_ekf_rts": "EKF + RTS smoother",
-}
 
 
 def _save(figure, path: Path) -> None:
@@ -61,7 +57,7 @@ def trajectory_plane(positions: torch.Tensor, plane: str = "auto") -> tuple[int,
 
 def plot_trajectories(absolute: dict[str, MethodRun], truth: dict, sequences: list[str], path: Path,
                       plane: str = "auto") -> Path:
-    """Ground truth, APR, ViPR and E2E trajectories in the plane of the trajectory (the paper's Fig. 4),
+    """Ground truth, APR-only, the online PE and ViPR (paper) in the plane of the trajectory (the paper's Fig. 4),
     or in ``plane`` (:func:`trajectory_plane`)."""
     plt = _pyplot()
     figure, axes = plt.subplots(1, len(sequences), figsize=(5.5 * len(sequences), 4.5), squeeze=False)
@@ -69,12 +65,12 @@ def plot_trajectories(absolute: dict[str, MethodRun], truth: dict, sequences: li
         positions = truth[sequence][0]
         a, b = trajectory_plane(positions, plane)
         axis.plot(positions[:, a], positions[:, b], "k-", linewidth=2, label="ground truth")
-        for method, style in (("apr", "C0."), ("vipr", "C3-"), ("e2e", "C2--")):
+        for method, style in (("apr", "C0."), ("pe_online", "C3-"), ("vipr_paper", "C1--")):
             if method in absolute and sequence in absolute[method].predictions:
                 rows = absolute[method].predictions[sequence]
                 predicted = stacked(rows, sorted(rows))
                 axis.plot(predicted[:, a], predicted[:, b], style, markersize=3, linewidth=1,
-                          label=METHOD_TITLES.get(method, method))
+                          label=label(method))
         axis.set_title(sequence)
         axis.set_xlabel(f"{'xyz'[a]} (m)")
         axis.set_ylabel(f"{'xyz'[b]} (m)")
@@ -103,9 +99,9 @@ def plot_error_cdf(absolute: dict[str, MethodRun], truth: dict, path: Path) -> P
             continue
         for axis, values in zip(axes, (torch.cat([e[1] for e in errors]), torch.cat([e[2] for e in errors]))):
             values = torch.sort(values).values
-            axis.plot(values, torch.linspace(0, 1, len(values)), label=METHOD_TITLES.get(method, method))
-    for axis, label in zip(axes, ("position error (m)", "orientation error (°)")):
-        axis.set_xlabel(label)
+            axis.plot(values, torch.linspace(0, 1, len(values)), label=label(method))
+    for axis, text in zip(axes, ("position error (m)", "orientation error (°)")):
+        axis.set_xlabel(text)
         axis.set_ylabel("fraction of frames")
         axis.grid(True, alpha=0.3)
     axes[0].legend()
@@ -115,14 +111,14 @@ def plot_error_cdf(absolute: dict[str, MethodRun], truth: dict, path: Path) -> P
 
 
 def plot_error_over_time(absolute: dict[str, MethodRun], truth: dict, sequences: list[str], path: Path) -> Path:
-    """Position error per frame of APR-only, ViPR and the EKF along each test sequence."""
+    """Position error per frame of APR-only, the online PE and the EKF (lag 1) along each test sequence."""
     plt = _pyplot()
     figure, axes = plt.subplots(len(sequences), 1, figsize=(9, 2.8 * len(sequences)), squeeze=False)
     for axis, sequence in zip(axes[:, 0], sequences):
-        for method, style in (("apr", "C0-"), ("vipr", "C3-"), ("fusion_ekf", "C2-")):
+        for method, style in (("apr", "C0-"), ("pe_online", "C3-"), ("fusion_ekf", "C2-")):
             if method in absolute and sequence in absolute[method].predictions:
                 frames, errors, _ = frame_errors(absolute[method].predictions[sequence], truth[sequence])
-                axis.plot(frames, errors, style, linewidth=1, label=METHOD_TITLES.get(method, method))
+                axis.plot(frames, errors, style, linewidth=1, label=label(method))
         axis.set_title(sequence, fontsize=9)
         axis.set_ylabel("position error (m)")
         axis.grid(True, alpha=0.3)

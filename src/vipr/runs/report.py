@@ -46,22 +46,27 @@ from vipr.runs.artifacts import (
     tested_dataset,
     tum_text,
 )
-from vipr.runs.plots import METHOD_TITLES, frame_errors, plot
+from vipr.runs.methods import COMPARISONS, label, lookahead, lookahead_text, ordered
+from vipr.runs.methods import method as describe
+from vipr.runs.plots import frame_errors, plot
 
-# Table 1's columns, in order; other methods follow them.
-TABLE_METHODS = ("posenet", "apr", "apr_lstm", "vipr")
+# The paper's method, whose gain over APR-only is Table 1's improvement column.
+PAPER = "vipr_paper"
+CONSISTENCY = ("position_coverage_68", "position_coverage_95", "nees_mean")
 
 
 def summarise(run: MethodRun) -> dict:
-    """``{"overall": {...}, "sequences": {...}}`` with the median errors of an absolute-pose run."""
-    keep = ("position_median_m", "orientation_median_deg", "frames", "recall")
+    """``{"overall": {...}, "sequences": {...}, "mean_of_rows", "lookahead_frames", "learned"}`` of
+    an absolute-pose run: its median errors (and its covariances' coverage where it gives them)."""
+    keep = ("position_median_m", "orientation_median_deg", "frames", "recall", *CONSISTENCY)
     overall = {key: run.metrics[key] for key in keep if key in run.metrics}
     sequences = {name: {key: values[key] for key in keep if key in values}
                  for name, values in run.metrics.get("sequences", {}).items()}
     rows = list(sequences.values())
     mean_of_rows = {key: statistics.fmean(row[key] for row in rows)
                     for key in ("position_median_m", "orientation_median_deg")} if rows else {}
-    return {"overall": overall, "sequences": sequences, "mean_of_rows": mean_of_rows}
+    return {"overall": overall, "sequences": sequences, "mean_of_rows": mean_of_rows,
+            "lookahead_frames": lookahead(run.method, run.metrics), "learned": describe(run.method).learned}
 
 
 def gain(apr: dict | None, vipr: dict | None) -> float | None:
@@ -71,33 +76,72 @@ def gain(apr: dict | None, vipr: dict | None) -> float | None:
     return 100.0 * (apr["position_median_m"] - vipr["position_median_m"]) / apr["position_median_m"]
 
 
-def improvement(methods: dict) -> float | None:
+def improvement(methods: dict, name: str = PAPER) -> float | None:
     """The paper's total improvement (Table 1): the mean over test sequences of each row's
-    improvement of ViPR over APR-only, in % (7-Scenes: 22.29 % / 7 rows = 3.18 %)."""
-    if "apr" not in methods or "vipr" not in methods:
+    improvement of ``name`` (the paper's PE) over APR-only, in % (7-Scenes: 22.29 % / 7 rows = 3.18 %)."""
+    if "apr" not in methods or name not in methods:
         return None
-    gains = [gain(methods["apr"]["sequences"].get(name), row) for name, row in methods["vipr"]["sequences"].items()]
+    gains = [gain(methods["apr"]["sequences"].get(row_name), row) for row_name, row in methods[name]["sequences"].items()]
     gains = [value for value in gains if value is not None]
-    return statistics.fmean(gains) if gains else pooled_improvement(methods)
+    return statistics.fmean(gains) if gains else pooled_improvement(methods, name)
 
 
-def pooled_improvement(methods: dict) -> float | None:
+def pooled_improvement(methods: dict, name: str = PAPER) -> float | None:
     """The improvement of the median over all test frames pooled, in %."""
-    if "apr" not in methods or "vipr" not in methods:
+    if "apr" not in methods or name not in methods:
         return None
-    return gain(methods["apr"]["overall"], methods["vipr"]["overall"])
+    return gain(methods["apr"]["overall"], methods[name]["overall"])
 
 
-def ordered(methods: dict) -> list[str]:
-    return [m for m in TABLE_METHODS if m in methods] + sorted(m for m in methods if m not in TABLE_METHODS)
+def add_improvements(methods: dict) -> None:
+    """Every method's total improvement over APR-only (``improvement_percent`` in its entry)."""
+    for name, values in methods.items():
+        if name != "apr":
+            values["improvement_percent"] = improvement(methods, name)
+
+
+def title(name: str, methods: dict, frame_rate_hz: float | None) -> str:
+    """A column's title: the method's label and its look-ahead."""
+    frames = methods[name].get("lookahead_frames", lookahead(name))
+    return f"{label(name)} [{lookahead_text(frames, frame_rate_hz).replace('look-ahead ', '+')}]"
+
+
+def methods_markdown(methods: dict, frame_rate_hz: float | None) -> list[str]:
+    """What each method reads, its look-ahead and whether it is learned (online methods first)."""
+    lines = ["", "Methods (look-ahead: frames after frame t whose images the pose of t needs"
+             + (f", at {frame_rate_hz:g} Hz" if frame_rate_hz else "") + "):", "",
+             "| method | key | reads | look-ahead | learned | |", "| --- | --- | --- | --- | --- | --- |"]
+    for name in ordered(methods):
+        frames = methods[name].get("lookahead_frames", lookahead(name))
+        about = describe(name)
+        lines.append(f"| {label(name)} | `{name}` | {about.reads or '–'} | {lookahead_text(frames, frame_rate_hz)} | "
+                     f"{'yes' if methods[name].get('learned', about.learned) else 'no (classical)'} | "
+                     f"{'paper' if about.paper else 'project'} |")
+    return lines
+
+
+def consistency_markdown(methods: dict) -> list[str]:
+    """Coverage of the position ellipsoids and mean NEES of the methods that give covariances."""
+    rows = [name for name in ordered(methods) if "position_coverage_95" in methods[name]["overall"]]
+    if not rows:
+        return []
+    lines = ["", "Covariances (position, all test frames): share of frames inside the 68 % and 95 % ellipsoids, "
+                 "mean NEES (3 when consistent):", "", "| method | inside 68 % | inside 95 % | mean NEES |",
+             "| --- | --- | --- | --- |"]
+    for name in rows:
+        overall = methods[name]["overall"]
+        lines.append(f"| {label(name)} | {100 * overall['position_coverage_68']:.1f} % | "
+                     f"{100 * overall['position_coverage_95']:.1f} % | {overall['nees_mean']:.2f} |")
+    return lines
 
 
 def markdown(report: dict) -> str:
     """Table 1's shape: one row per sequence and one overall, median position / orientation error."""
     methods = report["methods"]
     names = ordered(methods)
-    header = [report.get("rows", "sequence"), *(METHOD_TITLES.get(name, name) for name in names)]
-    has_improvement = "apr" in methods and "vipr" in methods
+    rate = report.get("frame_rate_hz")
+    header = [report.get("rows", "sequence"), *(title(name, methods, rate) for name in names)]
+    has_improvement = "apr" in methods and PAPER in methods
     if has_improvement:
         header.append("improvement")
     lines = [f"# {report['dataset']}: median position (m) / orientation (°) error on the test split", "",
@@ -109,21 +153,29 @@ def markdown(report: dict) -> str:
             return "–"
         return f"{values['position_median_m']:.2f} / {values['orientation_median_deg']:.1f}"
 
-    def row(label: str, pick, value: float | None = None) -> str:
-        cells = [label, *(cell(pick(methods[name])) for name in names)]
+    def row(name: str, pick, value: float | None = None) -> str:
+        cells = [name, *(cell(pick(methods[name])) for name in names)]
         if has_improvement:
-            value = gain(pick(methods["apr"]), pick(methods["vipr"])) if value is None else value
+            value = gain(pick(methods["apr"]), pick(methods[PAPER])) if value is None else value
             cells.append("–" if value is None else f"{value:+.1f} %")
         return "| " + " | ".join(cells) + " |"
 
     cameras = report.get("cameras", {})
     for sequence in sequences:
-        label = f"{sequence} ({cameras[sequence]})" if sequence in cameras else sequence
-        lines.append(row(label, lambda method, s=sequence: method["sequences"].get(s)))
+        row_label = f"{sequence} ({cameras[sequence]})" if sequence in cameras else sequence
+        lines.append(row(row_label, lambda method, s=sequence: method["sequences"].get(s)))
     lines.append(row("**∅ total**", lambda method: method.get("mean_of_rows"), report.get("improvement_percent")))
     lines.append(row("pooled (all test frames)", lambda method: method["overall"]))
-    lines += ["", "∅ total: the mean of the rows' medians, and the mean of the rows' improvements (as the "
-                  "paper's Table 1); pooled: the median over all test frames."]
+    lines += ["", "∅ total: the mean of the rows' medians, and the mean of the rows' improvements of ViPR (paper) "
+                  "over APR-only (as the paper's Table 1); pooled: the median over all test frames. [+n]: the "
+                  "method's look-ahead, frames after frame t (see Methods)."]
+    gains = {name: methods[name].get("improvement_percent") for name in names if name != "apr"}
+    if any(value is not None for value in gains.values()):
+        lines += ["", "Improvement over APR-only (mean of the rows' improvements of the median position error): "
+                  + ", ".join(f"{label(name)} {value:+.1f} %" for name, value in gains.items() if value is not None)
+                  + "."]
+    lines += methods_markdown(methods, rate)
+    lines += consistency_markdown(methods)
     recalls = {name: methods[name]["overall"].get("recall") for name in names if methods[name]["overall"].get("recall")}
     if recalls:
         keys = list(next(iter(recalls.values())))
@@ -131,7 +183,7 @@ def markdown(report: dict) -> str:
                   "| method | " + " | ".join(key.replace("m_", " m, ").replace("deg", "°") for key in keys) + " |",
                   "|" + " --- |" * (len(keys) + 1)]
         for name, recall in recalls.items():
-            lines.append(f"| {METHOD_TITLES.get(name, name)} | "
+            lines.append(f"| {label(name)} | "
                          + " | ".join(f"{100 * recall.get(key, float('nan')):.1f} %" for key in keys) + " |")
     if report.get("relative"):
         lines += ["", "RPR (relative poses of consecutive frames, median over pairs):", ""]
@@ -229,6 +281,7 @@ def build_report(folders: list[str | Path], out: str | Path, *, dataset: dict | 
         methods[run.method] = {**summarise(run), "folder": str(run.folder)}
     dataset = dataset or tested_dataset(runs)
     root = Path(dataset["root"])
+    add_improvements(methods)
     report = {"dataset": name or root.name, "methods": methods, "improvement_percent": improvement(methods),
               "improvement_pooled_percent": pooled_improvement(methods)}
     if relative:
@@ -239,6 +292,8 @@ def build_report(folders: list[str | Path], out: str | Path, *, dataset: dict | 
                  if root.is_dir() else {})
     truth = {name: values[:3] for name, values in sequences.items()}
     cameras = {name: values[3] for name, values in sequences.items()}
+    rates = sorted({values[4] for values in sequences.values() if values[4]})
+    report["frame_rate_hz"] = rates[0] if len(rates) == 1 else None
     if len(set(cameras.values())) > 1:
         # A multi-camera rig's test streams are the paper's rows per camera (Industry: cam #0, #1, …).
         report["cameras"] = cameras
@@ -316,21 +371,38 @@ def seed_report(reports: dict[int, dict], out: str | Path, *, name: str | None =
         reports: seed → that seed's report (as :func:`build_report` returns it).
 
     Returns ``{"dataset", "seeds", "methods": {method: {"position_median_m": spread,
-    "orientation_median_deg": spread}}, "improvement_percent": spread, "improved": n}``, over
-    the seeds in which the method ran.
+    "orientation_median_deg": spread, "lookahead_frames", "learned", "seeds", and the coverage
+    keys' spreads where the method gives covariances}}, "improvement_percent": spread,
+    "improved": n, "comparisons": [...], "per_seed"}``, over the seeds in which the method ran.
+    ``comparisons``: for each pair of :data:`~vipr.runs.methods.COMPARISONS` both present, in how
+    many seeds the first's median position error was lower.
     """
     seeds = sorted(reports)
     methods: dict[str, dict] = {}
     for method in ordered({m: None for report in reports.values() for m in report["methods"]}):
-        rows = [reports[seed]["methods"][method]["overall"] for seed in seeds if method in reports[seed]["methods"]]
+        entries = [reports[seed]["methods"][method] for seed in seeds if method in reports[seed]["methods"]]
+        rows = [entry["overall"] for entry in entries]
         methods[method] = {key: spread([row[key] for row in rows])
-                           for key in ("position_median_m", "orientation_median_deg")}
+                           for key in ("position_median_m", "orientation_median_deg", *CONSISTENCY)
+                           if all(key in row for row in rows)}
         methods[method]["seeds"] = len(rows)
+        methods[method]["lookahead_frames"] = entries[0].get("lookahead_frames", lookahead(method))
+        methods[method]["learned"] = entries[0].get("learned", describe(method).learned)
     gains = [reports[seed]["improvement_percent"] for seed in seeds
              if reports[seed].get("improvement_percent") is not None]
+    comparisons = []
+    for first, second in COMPARISONS:
+        pairs = [(reports[seed]["methods"][first]["overall"]["position_median_m"],
+                  reports[seed]["methods"][second]["overall"]["position_median_m"]) for seed in seeds
+                 if first in reports[seed]["methods"] and second in reports[seed]["methods"]]
+        if pairs:
+            comparisons.append({"method": first, "against": second, "better": sum(a < b for a, b in pairs),
+                                "seeds": len(pairs),
+                                "gain_percent": spread([100.0 * (b - a) / b for a, b in pairs if b > 0])})
     report = {"dataset": name or next(iter(reports.values()))["dataset"], "seeds": seeds, "methods": methods,
+              "frame_rate_hz": next(iter(reports.values())).get("frame_rate_hz"),
               "improvement_percent": spread(gains) if gains else None,
-              "improved": sum(gain > 0 for gain in gains),
+              "improved": sum(gain > 0 for gain in gains), "comparisons": comparisons,
               "per_seed": {str(seed): {"improvement_percent": reports[seed].get("improvement_percent"),
                                        **{method: reports[seed]["methods"][method]["overall"]
                                           for method in reports[seed]["methods"]}} for seed in seeds}}
@@ -341,19 +413,31 @@ def seed_report(reports: dict[int, dict], out: str | Path, *, name: str | None =
 
 
 def seed_markdown(report: dict) -> str:
-    """Per method the mean ± sd over seeds of the median errors, and ViPR's gain per seed."""
+    """Per method the mean ± sd over seeds of the median errors, coverage where given, and the
+    comparisons per seed."""
     seeds = report["seeds"]
+    rate = report.get("frame_rate_hz")
     lines = [f"# {report['dataset']}: median position (m) / orientation (°) error on the test split, "
              f"mean ± sd over {len(seeds)} training seeds ({', '.join(map(str, seeds))})", "",
-             "| method | position (m) | orientation (°) | seeds |", "| --- | --- | --- | --- |"]
+             "| method | look-ahead | position (m) | orientation (°) | inside 95 % ellipsoid | seeds |",
+             "| --- | --- | --- | --- | --- | --- |"]
     for method, values in report["methods"].items():
         position, orientation = values["position_median_m"], values["orientation_median_deg"]
-        lines.append(f"| {METHOD_TITLES.get(method, method)} | {position['mean']:.3f} ± {position['sd']:.3f} | "
-                     f"{orientation['mean']:.2f} ± {orientation['sd']:.2f} | {values['seeds']} |")
+        coverage = values.get("position_coverage_95")
+        coverage_text = f"{100 * coverage['mean']:.1f} ± {100 * coverage['sd']:.1f} %" if coverage else "–"
+        lines.append(f"| {label(method)} | {lookahead_text(values.get('lookahead_frames', lookahead(method)), rate)} | "
+                     f"{position['mean']:.3f} ± {position['sd']:.3f} | "
+                     f"{orientation['mean']:.2f} ± {orientation['sd']:.2f} | {coverage_text} | {values['seeds']} |")
     gain = report.get("improvement_percent")
     if gain:
         per_seed = ", ".join(f"seed {seed}: {report['per_seed'][str(seed)]['improvement_percent']:+.1f} %"
                              for seed in seeds if report["per_seed"][str(seed)]["improvement_percent"] is not None)
-        lines += ["", f"ViPR vs APR-only (median position): {gain['mean']:+.1f} ± {gain['sd']:.1f} %; "
+        lines += ["", f"ViPR (paper) vs APR-only (median position): {gain['mean']:+.1f} ± {gain['sd']:.1f} %; "
                       f"improved in {report['improved']} of {len(gain['values'])} seeds ({per_seed})."]
+    for comparison in report.get("comparisons", []):
+        values = comparison["gain_percent"]
+        lines.append(f"- {label(comparison['method'])} vs {label(comparison['against'])}: better in "
+                     f"{comparison['better']} of {comparison['seeds']} seeds, median position "
+                     f"{values['mean']:+.1f} ± {values['sd']:.1f} % (" + ", ".join(f"{v:+.1f}" for v in values["values"])
+                     + ")")
     return "\n".join(lines) + "\n"

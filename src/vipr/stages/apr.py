@@ -148,7 +148,7 @@ class APRModule(AbsolutePoseStage):
         p, q = self.network(self.normalise(images))
         return self.positions(p), q
 
-    def every_head(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def head_poses(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Each head's pose of each single frame ``(B, 3, H, W)``: p ``(B, heads, 3)`` metres, q ``(B, heads, 4)``."""
         features = self.network.encoder(self.normalise(images))
         poses = [head(features) for head in self.network.heads]
@@ -158,7 +158,7 @@ class APRModule(AbsolutePoseStage):
     def _step(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """The loss, and the predicted and true poses of the frames each head answers for."""
         if self.per_frame:
-            p_hat, q_hat = self.every_head(batch["images"][:, 0])
+            p_hat, q_hat = self.head_poses(batch["images"][:, 0])
             heads = len(self.network.heads)
             p = batch["positions"][:, CENTRE].unsqueeze(1).expand(-1, heads, -1)
             q = batch["quaternions"][:, CENTRE].unsqueeze(1).expand(-1, heads, -1)
@@ -173,7 +173,7 @@ class APRModule(AbsolutePoseStage):
 
         Running averages lag behind weights that still change quickly (short schedules, a
         network trained from scratch): evaluated with them, a network that trained well looks
-        broken (README, "APR"). A cumulative average over
+        broken (docs/training.md, "APR"). A cumulative average over
         ``batchnorm_batches`` freshly augmented training batches, with the final weights, fixes
         that (as torch.optim.swa_utils.update_bn does after weight averaging).
         """

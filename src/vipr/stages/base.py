@@ -36,7 +36,7 @@ class StageModule(LightningModule):
     inputs = StageInputs()
     # Intra-op threads when training on the CPU; None leaves torch's default (one per core).
     # The RPR and PE networks are so small that a second thread costs more in synchronisation
-    # than it saves (README, "Training a stage").
+    # than it saves (docs/configuration.md, "Training a stage").
     cpu_threads: int | None = None
 
     def __init__(self, optimizer: OptimizerCallable = torch.optim.Adam, lr_scheduler: LRSchedulerCallable | None = None):
@@ -85,7 +85,7 @@ class StageModule(LightningModule):
     def test_step(self, batch: dict, batch_index: int) -> None:
         self._evaluate(batch, "test")
 
-    def artifact_extra(self) -> dict:
+    def run_identity(self) -> dict:
         """What ``metrics.json`` records besides the errors: the stage and its dataset."""
         datamodule = getattr(self.trainer, "datamodule", None)
         dataset = datamodule.dataset_identity() if hasattr(datamodule, "dataset_identity") else None
@@ -99,6 +99,8 @@ class StageModule(LightningModule):
         datamodule = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
         if hasattr(datamodule, "settings"):
             checkpoint[checkpoints.DATA] = datamodule.settings()
+        if datamodule is not None:
+            checkpoint[checkpoints.RESUME] = checkpoints.resume_record(datamodule)
         # Random states, so that a resumed run draws the augmentation and dropout numbers the
         # uninterrupted run would have drawn (plain tensors and lists: weights_only loads them).
         checkpoint[checkpoints.RNG] = rng_state()
@@ -109,8 +111,10 @@ class StageModule(LightningModule):
         trainer = self._trainer
         path = getattr(trainer, "ckpt_path", None) if trainer is not None else None
         checkpoints.check_stage(checkpoint, self.stage, key="ckpt_path", path=path or "(checkpoint)")
-        if checkpoints.RNG in checkpoint and trainer is not None and trainer.state.fn == "fit":
-            set_rng_state(checkpoint[checkpoints.RNG])
+        if trainer is not None and trainer.state.fn == "fit":
+            checkpoints.check_resume(checkpoint, getattr(trainer, "datamodule", None), self, path=path or "(checkpoint)")
+            if checkpoints.RNG in checkpoint:
+                set_rng_state(checkpoint[checkpoints.RNG])
 
 
 class AbsolutePoseStage(StageModule):
@@ -118,12 +122,14 @@ class AbsolutePoseStage(StageModule):
 
     Its validation logs the median errors; its test writes ``metrics.json`` and
     ``predictions/test.csv`` (docs/design.md, "Run folders") with ``method`` (the report's
-    column) and :meth:`test_extra`.
+    column) and :meth:`method_metrics`.
     """
 
     method: str = ""
 
-    def test_extra(self) -> dict:
+    def method_metrics(self) -> dict:
+        """What ``metrics.json`` records of this method besides the errors and :meth:`run_identity`
+        (a PE's look-ahead, its input remedy, …)."""
         return {}
 
     def _step(self, batch: dict) -> tuple[torch.Tensor, ...]:
@@ -144,7 +150,7 @@ class AbsolutePoseStage(StageModule):
             self.log("val/orientation_median_deg", summary["orientation_median_deg"], prog_bar=True)
 
     def on_test_epoch_end(self) -> None:
-        extra = {**self.artifact_extra(), "method": self.method, **self.test_extra()}
+        extra = {**self.run_identity(), "method": self.method, **self.method_metrics()}
         metrics = self.evaluation.write(self.trainer.default_root_dir, "test", extra)
         self.log("test/position_median_m", metrics["position_median_m"])
         self.log("test/orientation_median_deg", metrics["orientation_median_deg"])

@@ -7,7 +7,8 @@ entries of vipr's own, written by :meth:`vipr.stages.base.StageModule.on_save_ch
 * ``vipr_data``: how the stage's inputs were prepared (its DataModule's ``settings()``: dataset,
   image sizes and crop, flow backend and preprocessing), so that a later stage (the PE, the E2E
   variant, the EKF baseline, streaming inference) prepares frames exactly as training did;
-* ``vipr_rng``: the random states, for an exact resume.
+* ``vipr_rng``: the random states, for an exact resume;
+* ``vipr_resume``: what a resumed fit must keep (batch size, dataset), :func:`check_resume`.
 
 This module is the one place that reads them: every checkpoint is read weights-only
 (:func:`vipr.core.weights.read_weights`), and a checkpoint of another stage is refused with an
@@ -26,13 +27,16 @@ from vipr.core.weights import FROM_CHECKPOINT, read_weights
 STAGE = "vipr_stage"
 DATA = "vipr_data"
 RNG = "vipr_rng"
+RESUME = "vipr_resume"
 # Where checkpoints written before vipr_data kept the settings: the DataModule's state_dict.
 LEGACY_DATA = "PoseDataModule"
 
 
-def read_checkpoint(path: str | Path, *, key: str = "ckpt_path", map_location: Any = "cpu") -> dict:
-    """A Lightning checkpoint read weights-only; ConfigError naming ``key`` and the file otherwise."""
-    checkpoint = read_weights(path, key=key, expected="a checkpoint written by vipr fit", map_location=map_location)
+def read_checkpoint(path: str | Path, *, key: str = "ckpt_path", map_location: Any = "cpu", mmap: bool = False) -> dict:
+    """A Lightning checkpoint read weights-only (``mmap``: tensors mapped, not read); ConfigError naming
+    ``key`` and the file otherwise."""
+    checkpoint = read_weights(path, key=key, expected="a checkpoint written by vipr fit", map_location=map_location,
+                              mmap=mmap)
     if not isinstance(checkpoint, dict) or "state_dict" not in checkpoint:
         raise ConfigError(f"{key} {path}: not a Lightning checkpoint (no state_dict)")
     return checkpoint
@@ -48,10 +52,13 @@ def check_stage(checkpoint: dict, stage: str, *, key: str, path: str | Path) -> 
 
 
 def read_stage_checkpoint(path: str | Path, stage: str, *, key: str) -> dict:
-    """:func:`read_checkpoint`, refusing another stage's checkpoint and naming the command that makes a missing one."""
+    """:func:`read_checkpoint`, refusing another stage's checkpoint and naming the command that makes a missing one.
+
+    The tensors are mapped, not read: a stage built on this one reads its settings here and copies
+    the weights into its own network (``load_state_dict``), so only what is used is ever read."""
     if not Path(path).expanduser().is_file():
         raise ConfigError(missing_checkpoint_message(key, path, stage))
-    checkpoint = read_checkpoint(path, key=key)
+    checkpoint = read_checkpoint(path, key=key, mmap=True)
     check_stage(checkpoint, stage, key=key, path=path)
     return checkpoint
 
@@ -111,3 +118,41 @@ def load_stage(path: str | Path, module_class: type, *, key: str, map_location: 
         raise ConfigError(f"{key} {path}: weights do not fit the {module_class.stage} network "
                           f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
     return module.to(map_location).eval()
+
+
+def resume_record(datamodule: Any) -> dict:
+    """What a fit resumed from a checkpoint must keep: the batch size (the restored position in an
+    epoch counts batches) and the dataset (format, scenes, the root's folder name: a copy of the
+    data in another place is the same data)."""
+    record: dict = {"batch_size": getattr(datamodule, "batch_size", None)}
+    if hasattr(datamodule, "dataset_identity"):
+        identity = datamodule.dataset_identity()
+        record["dataset"] = {"format": identity["format"], "scenes": identity["scenes"],
+                             "name": Path(identity["root"]).name}
+    return record
+
+
+def check_resume(checkpoint: dict, datamodule: Any, module: Any, *, path: str | Path) -> None:
+    """ConfigError where a fit resumed from ``checkpoint`` would not go on as the interrupted run
+    did: another batch size, another dataset, another model argument (a width, a loss weight, a
+    learning rate the restored optimiser would override). A longer run (``max_epochs``,
+    ``max_steps``) is honoured (vipr.stages.schedules.OneCycle)."""
+    recorded, now = checkpoint.get(RESUME, {}), resume_record(datamodule)
+    names = {"batch_size": "data.batch_size", "dataset": "dataset"}
+    for key, option in names.items():
+        if key in recorded and key in now and recorded[key] != now[key]:
+            raise ConfigError(f"ckpt_path {path}: the run was trained with {option} {recorded[key]}, this one has "
+                              f"{now[key]}; a resume goes on with the interrupted run's settings (give them again, "
+                              "or start a new run folder without --ckpt_path)")
+    before = {name: value for name, value in checkpoint.get("hyper_parameters", {}).items()
+              if not name.startswith("_") and name not in ("optimizer", "lr_scheduler")}
+    changed = [f"model.{name} {before[name]!r} → {value!r}" for name, value in dict(module.hparams).items()
+               if name in before and before[name] != value]
+    stored = checkpoint.get("state_dict", {})
+    mismatched = [name for name, tensor in module.state_dict().items()
+                  if name in stored and tuple(stored[name].shape) != tuple(tensor.shape)]
+    if changed or mismatched:
+        raise ConfigError(f"ckpt_path {path}: the model differs from the checkpoint's "
+                          f"({', '.join(changed) or 'weights of other shapes: ' + mismatched[0]}); a resume goes on "
+                          "with the network and settings it trained (give them again, or start a new run folder "
+                          "without --ckpt_path)")

@@ -173,6 +173,6 @@ def stage_widths(apr_checkpoint: str, rpr_checkpoint: str) -> dict:
     (``setup`` then refuses it with the missing file's name)."""
     found = []
     for stage, path in (("apr", Path(apr_checkpoint).expanduser()), ("rpr", Path(rpr_checkpoint).expanduser())):
-        found.append(checkpoints.read_checkpoint(path, key=f"model.{stage}_checkpoint").get("hyper_parameters", {})
+        found.append(checkpoints.read_checkpoint(path, key=f"model.{stage}_checkpoint", mmap=True).get("hyper_parameters", {})
                      if path.is_file() else {})
     return widths_of(*found)

@@ -151,3 +151,78 @@ class RelativeEvaluation(PoseEvaluation):
             },
         }
         return result
+
+
+class CovarianceEvaluation(PoseEvaluation):
+    """A :class:`PoseEvaluation` of a method that also gives each pose a covariance.
+
+    ``update`` takes ``covariance (B, 2, 3, 3)``: the position's (world axes, m²) and the
+    rotation's (rotation vector, rad²). ``write`` adds ``predictions/<split>_covariance.csv``
+    (``sequence,frame`` and :data:`~vipr.core.consistency.COVARIANCE_COLUMNS`) and, in
+    ``metrics.json``, the position ellipsoids' coverage and the mean NEES, overall and per sequence.
+    """
+
+    def reset(self) -> None:
+        super().reset()
+        self.covariances: list[torch.Tensor] = []
+
+    def update(self, sequences, frames, p_hat, q_hat, p, q, covariance: torch.Tensor | None = None) -> None:
+        if covariance is None or covariance.shape != (len(sequences), 2, 3, 3):
+            raise ValueError(f"covariance must have shape ({len(sequences)}, 2, 3, 3), got "
+                             f"{None if covariance is None else tuple(covariance.shape)}")
+        super().update(sequences, frames, p_hat, q_hat, p, q)
+        self.covariances.append(covariance.detach().double().cpu())
+
+    def gather(self) -> None:
+        """:meth:`PoseEvaluation.gather`, with each frame's covariance kept beside its pose."""
+        if (self._gathered or not torch.distributed.is_available() or not torch.distributed.is_initialized()
+                or torch.distributed.get_world_size() == 1):
+            return
+        keys = list(zip(self.sequences, torch.cat(self.frames).tolist() if self.frames else []))
+        local = torch.cat(self.covariances) if self.covariances else torch.zeros(0, 2, 3, 3, dtype=torch.float64)
+        shares = [None] * torch.distributed.get_world_size()
+        torch.distributed.all_gather_object(shares, (keys, local))
+        super().gather()
+        # The first copy of each (sequence, frame), as the poses keep it.
+        found: dict = {}
+        for share_keys, covariances in shares:
+            for key, covariance in zip(share_keys, covariances):
+                found.setdefault(key, covariance)
+        self.covariances = [torch.stack([found[key] for key in zip(self.sequences, torch.cat(self.frames).tolist())])]
+
+    def consistency(self) -> dict:
+        """Coverage and NEES overall and per sequence (``{"overall": {...}, "sequences": {...}}``)."""
+        from vipr.core.consistency import position_consistency
+
+        self.gather()
+        predicted, truth, covariance = torch.cat(self.predicted), torch.cat(self.truth), torch.cat(self.covariances)
+        error = predicted[:, :3] - truth[:, :3]
+        names = self.sequences
+        per_sequence = {}
+        for name in sorted(set(names)):
+            rows = torch.tensor([row for row, other in enumerate(names) if other == name])
+            per_sequence[name] = position_consistency(error[rows], covariance[rows, 0])
+        return {"overall": position_consistency(error, covariance[:, 0]), "sequences": per_sequence}
+
+    def covariance_csv(self) -> str:
+        from vipr.core.consistency import COVARIANCE_COLUMNS, upper_triangle
+
+        frames = torch.cat(self.frames).tolist()
+        values = upper_triangle(torch.cat(self.covariances)).flatten(1).tolist()
+        rows = sorted(zip(self.sequences, frames, values), key=lambda row: (row[0], row[1]))
+        lines = [",".join(("sequence", "frame", *COVARIANCE_COLUMNS))]
+        lines += [f"{sequence},{frame}," + ",".join(f"{value:.6e}" for value in entries)
+                  for sequence, frame, entries in rows]
+        return "\n".join(lines) + "\n"
+
+    def write(self, run_dir: str | Path, split: str, extra: dict | None = None) -> dict:
+        consistency = self.consistency()
+        metrics = {**self.summary(), **consistency["overall"], "split": split, **(extra or {})}
+        for name, values in consistency["sequences"].items():
+            metrics["sequences"][name].update(values)
+        run_dir = Path(run_dir)
+        if self.is_writer():
+            atomic_write_text(run_dir / "predictions" / f"{split}.csv", self.predictions_csv())
+            atomic_write_text(run_dir / "predictions" / f"{split}_covariance.csv", self.covariance_csv())
+            atomic_write_json(run_dir / "metrics.json", metrics)
+        return metrics

@@ -1,6 +1,6 @@
 """PE stage (paper §3.3): the LightningModule that fuses the APR's and RPR's predictions.
 
-Its batches come from :class:`~vipr.data.stage_inputs.StageInputsDataModule`: for a context of
+Its batches come from :class:`~vipr.stages.pe_inputs.StageInputsDataModule`: for a context of
 ``context`` frames centred on frame t (the paper: t-1, t, t+1) the APR's poses and the RPR's
 relative poses of each frame's pair, computed once from the two stage checkpoints and cached,
 with the remedy against copying the APR applied there.
@@ -54,9 +54,8 @@ class PEModule(AbsolutePoseStage):
         residual: with ``absolute`` inputs, regress a correction of the APR's pose at t.
         inputs: ``absolute`` (the paper) or ``relative`` (see the module docstring).
         context: frames of context centred on t, odd (paper: 3); more needs ``relative``.
-        method: the name this run's results carry in metrics.json and the report (default
-            ``vipr``, or ``vipr_no_remedy`` for a PE trained without the remedy); e.g.
-            ``vipr_project`` for the project's PE beside the paper's.
+        method: the name this run's results carry in metrics.json and the report (default: see
+            :attr:`method`).
         learning_rate: the optimiser's learning rate.
         optimizer, lr_scheduler: the optimiser class and its other arguments (Adam by default),
             and an optional learning-rate scheduler.
@@ -183,11 +182,24 @@ class PEModule(AbsolutePoseStage):
 
     @property
     def method(self) -> str:
+        """The report's key (:mod:`vipr.runs.methods`): ``vipr_paper`` for the paper's PE (absolute
+        inputs, absolute output, no remedy), ``pe_votes`` (``pe_votes_no_remedy``) for the vote
+        encoding, ``vipr_project`` for the paper's inputs with the project's residual or remedy."""
         if self.hparams.get("method"):
             return self.hparams.method
-        return "vipr_no_remedy" if self._inputs_settings().get("remedy") == "none" else "vipr"
+        remedy = self._inputs_settings().get("remedy")
+        if self.hparams.inputs == "relative":
+            return "pe_votes_no_remedy" if remedy == "none" else "pe_votes"
+        return "vipr_paper" if remedy == "none" and not self.hparams.residual else "vipr_project"
 
-    def test_extra(self) -> dict:
+    @property
+    def lookahead_frames(self) -> int:
+        """Frames after t whose images the pose of t needs: the window's t+2 (the RPR's pair
+        (t+1, t+2)), and half the context beyond the window."""
+        return 2 + (self.hparams.context // 2 if self.hparams.context > 3 else 0)
+
+    def method_metrics(self) -> dict:
         datamodule = getattr(self.trainer, "datamodule", None)
         noise = getattr(datamodule, "noise", None)
-        return {"remedy": self._inputs_settings().get("remedy"), "noise": noise.as_dict() if noise is not None else None}
+        return {"remedy": self._inputs_settings().get("remedy"), "noise": noise.as_dict() if noise is not None else None,
+                "lookahead_frames": self.lookahead_frames, "learned": True}

@@ -89,7 +89,7 @@ class RPRModule(StageModule):
             self.log("val/rotation_median_deg", summary["rotation_median_deg"], prog_bar=True)
 
     def on_test_epoch_end(self) -> None:
-        summary = self.evaluation.write(self.trainer.default_root_dir, "test", {**self.artifact_extra(), "method": "rpr"})
+        summary = self.evaluation.write(self.trainer.default_root_dir, "test", {**self.run_identity(), "method": "rpr"})
         self.log("test/displacement_median_m", summary["displacement_median_m"])
         self.log("test/rotation_median_deg", summary["rotation_median_deg"])
         for axis, value in summary["displacement_axis_median_m"].items():

@@ -38,3 +38,18 @@ class OneCycle(torch.optim.lr_scheduler.OneCycleLR):
         super().__init__(optimizer, max_lr=[group["lr"] for group in optimizer.param_groups], total_steps=total_steps,
                          pct_start=warmup_fraction, div_factor=start_divisor, final_div_factor=final_divisor,
                          cycle_momentum=False)
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        """Restore the position (the step reached) but keep this run's length.
+
+        A run resumed with a larger ``max_epochs`` or ``max_steps`` is built with the new total
+        (:meth:`~vipr.stages.base.StageModule.configure_optimizers`); torch would restore the old
+        total with the rest of the state and refuse to step past it. The schedule is stretched
+        over the new total instead, from the restored step (docs/design.md §6): the warm-up and
+        decay keep their shares of the whole run, and from the next step on the learning rate is
+        the new schedule's.
+        """
+        total_steps, phases = self.total_steps, self._schedule_phases
+        super().load_state_dict(state_dict)
+        if self.total_steps != total_steps:
+            self.total_steps, self._schedule_phases = total_steps, phases

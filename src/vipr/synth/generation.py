@@ -33,6 +33,7 @@ from vipr.synth.render import render_frames
 from vipr.synth.scene import Region
 from vipr.synth.trajectory import Trajectory, make_trajectory
 from vipr.synth.writer import (
+    MARKER,
     atomic_folder,
     sequence_folder,
     write_color,
@@ -242,7 +243,7 @@ def generate(preset: Preset, out: str | Path, *, seed: int = 0, overwrite: bool 
             write_split(scene_folder, file_name, numbers)
         write_json(scene_folder / "intrinsics.json", renderer.intrinsics.to_json())
         write_json(scene_folder / "sequences.json", sequences)
-        write_json(root / "synth.json", {
+        write_json(root / MARKER, {
             "generator": "vipr.synth",
             "generator_version": GENERATOR_VERSION,
             "vipr_version": vipr.__version__,

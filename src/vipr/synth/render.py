@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import torch
 
 from vipr.core.camera import pixel_grid
-from vipr.data.records import Intrinsics
+from vipr.core.camera import Intrinsics
 from vipr.synth.materials import albedo, illumination, sky_colour
 from vipr.synth.raycast import cast_rays
 from vipr.synth.scene import Scene

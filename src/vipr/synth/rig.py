@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
-from vipr.data.records import Intrinsics
+from vipr.core.camera import Intrinsics
 
 __all__ = ["Rig", "BODY_TO_CAMERA_AXES"]
 

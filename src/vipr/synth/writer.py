@@ -35,11 +35,20 @@ __all__ = [
 ]
 
 
+# What every dataset vipr synth writes has at its top (vipr.synth.generation).
+MARKER = "synth.json"
+
+
 def _check_target(out: Path, overwrite: bool) -> None:
     if out.exists() and not out.is_dir():
         raise ViprError(f"output {out} exists and is not a folder; choose another --out")
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
-        raise ViprError(f"output folder {out} already exists and is not empty; pass overwrite=True to replace it")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise ViprError(f"output folder {out} already exists and is not empty; pass overwrite=True to replace it")
+        if not (out / MARKER).is_file():
+            # `vipr synth --out . --overwrite` in a project folder must not delete the project.
+            raise ViprError(f"output folder {out} is not empty and holds no {MARKER}: it is not a dataset vipr synth "
+                            "wrote, and overwrite replaces only those; choose another --out")
 
 
 @contextmanager
@@ -52,7 +61,11 @@ def atomic_folder(out: Path, overwrite: bool = False) -> Iterator[Path]:
     """
     out = Path(out).absolute()
     _check_target(out, overwrite)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:  # a file where a parent folder should be, no permission, a full disk
+        raise ViprError(f"output folder {out}: cannot create {out.parent} ({error.strerror}); "
+                        "choose another --out") from None
     temporary = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     try:
         yield temporary

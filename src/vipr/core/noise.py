@@ -1,4 +1,7 @@
-"""The classical fusion's error model: how wrong the APR's and RPR's poses are, measured on held-out frames.
+"""The error model of the APR and RPR: how wrong their poses are, measured on held-out frames.
+
+The classical fusion (:mod:`vipr.baselines.ekf`) filters with it, and the online PE
+(:mod:`vipr.nets.online_pe`) starts from the filter gains it implies.
 
 * APR (absolute) errors of neighbouring frames are strongly correlated (nearly the same image),
   which a filter that assumes white measurement noise would average away far too optimistically.
@@ -93,7 +96,7 @@ class NoiseModel:
             noise = cls(**values)
         except TypeError as error:
             raise ConfigError(f"--noise {path}: not a noise model ({error}); expected the keys of "
-                              "vipr.baselines.noise.NoiseModel, e.g. a fusion run's metrics.json") from None
+                              "vipr.core.noise.NoiseModel, e.g. a fusion run's metrics.json") from None
         noise.check()
         return noise
 

@@ -15,7 +15,7 @@ The PE, the EKF baseline (:mod:`vipr.baselines.fusion`, on the validation window
 calibrated-noise remedy read the predictions from here.
 
 The remedy against the PE learning to copy the APR on the APR's own training images (which it
-predicts better than unseen ones):
+predicts better than unseen ones), the project's own (the paper has none; ``none`` is the paper's):
 
 * ``augmented`` (default): the training windows' predictions are of randomly augmented views
   (``augmented_views`` of them, one per epoch in turn);
@@ -49,6 +49,7 @@ from torch.utils.data import Dataset
 
 from vipr.core.errors import ConfigError
 from vipr.core.files import atomic_write_bytes, canonical_json, file_sha256
+from vipr.core.geometry import quaternion_to_matrix, relative_pose
 from vipr.data.datamodule import PoseDataModule
 from vipr.data.input_noise import InputNoise, calibrate
 from vipr.data.records import Window
@@ -174,7 +175,7 @@ def _per_frame_poses(apr, batch: dict, augmentation, device: torch.device, augme
                 new[key] = images[row, k]
     if new:
         stacked = augmentation(torch.stack(list(new.values()))[:, None].to(device), train=augment)[:, 0]
-        p_heads, q_heads = apr.every_head(stacked)
+        p_heads, q_heads = apr.head_poses(stacked)
         frames.update({key: (p_heads[i], q_heads[i]) for i, key in enumerate(new)})
     p = torch.stack([torch.stack([frames[key][0][k] for k, key in enumerate(window)]) for window in keys])
     q = torch.stack([torch.stack([frames[key][1][k] for k, key in enumerate(window)]) for window in keys])
@@ -232,6 +233,17 @@ def pe_inputs(predictions: WindowPredictions, rows, context_table: torch.Tensor 
     p = predictions.p[rows]
     return {"p": p, "q": predictions.q[rows], "dp": predictions.dp[rows], "dq": predictions.dq[rows],
             "valid": torch.ones(p.shape[:-1])}
+
+
+def consecutive_runs(starts: list[int]) -> list[list[int]]:
+    """Indices into ``starts`` (sorted) grouped into runs of consecutive values."""
+    runs: list[list[int]] = []
+    for index, start in enumerate(starts):
+        if runs and start == starts[runs[-1][-1]] + 1:
+            runs[-1].append(index)
+        else:
+            runs.append([index])
+    return runs
 
 
 class WindowPredictionsDataset(Dataset):
@@ -432,6 +444,27 @@ class StageInputsDataModule(LightningDataModule):
             return predictions.p, predictions.q, p, q
 
         return calibrate(apr_and_truth("train"), apr_and_truth("validation")).scaled(self.noise_scale)
+
+    def validation_residuals(self) -> tuple[list, list]:
+        """Per run of consecutive validation windows: APR (centre frame) and RPR (middle pair) with the truth,
+        as :func:`vipr.core.noise.noise_from_residuals` takes them (the EKF's and the online PE's error model)."""
+        predictions, windows = self.paired("validation")
+        by_sequence: dict[str, list[int]] = {}
+        for row, name in enumerate(predictions.sequences):
+            by_sequence.setdefault(name, []).append(row)
+        absolute, relative = [], []
+        for rows in by_sequence.values():
+            rows.sort(key=lambda row: int(predictions.starts[row]))
+            for run in consecutive_runs([int(predictions.starts[row]) for row in rows]):
+                index = torch.tensor([rows[i] for i in run])
+                positions = torch.stack([windows[row].positions for row in index.tolist()]).double()
+                quaternions = torch.stack([windows[row].quaternions for row in index.tolist()]).double()
+                absolute.append((predictions.p[index, 1], quaternion_to_matrix(predictions.q[index, 1].double()),
+                                 positions[:, 1], quaternion_to_matrix(quaternions[:, 1])))
+                dp, dq = relative_pose(positions[:, 1], quaternions[:, 1], positions[:, 2], quaternions[:, 2])
+                relative.append((predictions.dp[index, 1], quaternion_to_matrix(predictions.dq[index, 1].double()),
+                                 dp, quaternion_to_matrix(dq)))
+        return absolute, relative
 
     # -- loaders -----------------------------------------------------------------------------
     def _loader(self, split: str, shuffle: bool):

@@ -1,0 +1,199 @@
+"""The online PE stage: trains :class:`~vipr.nets.online_pe.OnlineFusionNet` on whole streams.
+
+The project's online fusion, not the paper's PE (docs/methods.md, "The online PE"). Its batches
+come from :class:`~vipr.stages.pe_tracks.TrackDataModule`: in training, stretches of consecutive
+frames of the training streams (APR poses of augmented views, or the truth plus a synthetic APR
+error), in validation and test whole streams, one per batch, run from the first frame to the
+last with the state carried along, as on a vehicle. Training backpropagates through each stretch
+with the state detached every ``truncate`` frames (truncated backpropagation through time).
+
+Loss: the paper's form ``α‖p̂ − p‖₂ + β‖q̂ − q/‖q‖‖₂`` on every output, plus ``nll_weight`` times
+the Gaussian negative log-likelihood of the (detached) errors under the output's diagonal
+covariance, which trains the covariance without bending the pose toward frames it calls easy.
+
+The covariance is calibrated on the held-out validation streams at each validation: one factor
+for the position block and one for the rotation block, so that 95 % of the validation frames
+fall inside the 95 % ellipsoid; test and streaming use the calibrated covariance (buffers in the
+checkpoint, so the last checkpoint holds the factors of its own weights when every epoch is
+validated, as the shipped configs do).
+"""
+
+from __future__ import annotations
+
+import torch
+from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
+
+from vipr.core.consistency import CHI2_3
+from vipr.core.errors import ConfigError
+from vipr.core.geometry import (
+    pose_loss,
+    quaternion_conjugate,
+    quaternion_log,
+    quaternion_multiply,
+    quaternion_normalize,
+)
+from vipr.core.noise import NoiseModel
+from vipr.nets.online_pe import OnlineFusionNet
+from vipr.stages.base import NOT_HYPERPARAMETERS, AbsolutePoseStage
+from vipr.stages.metrics import CovarianceEvaluation
+
+STAGE = "pe_online"
+
+
+def rotation_errors(q_hat: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """``(*, 3)`` rotation vectors from the estimate to the truth, in the estimate's camera frame."""
+    return quaternion_log(quaternion_normalize(quaternion_multiply(quaternion_conjugate(quaternion_normalize(q_hat)),
+                                                                   quaternion_normalize(q))))
+
+
+def diagonal_covariance(log_variance: torch.Tensor) -> torch.Tensor:
+    """``(*, 2, 3, 3)`` position and rotation covariances from ``(*, 6)`` log-variances."""
+    variance = log_variance.exp().reshape(*log_variance.shape[:-1], 2, 3)
+    return torch.diag_embed(variance)
+
+
+class OnlinePEModule(AbsolutePoseStage):
+    """The online PE (see the module docstring).
+
+    Args:
+        hidden, fc_hidden: :class:`OnlineFusionNet`'s widths.
+        lookahead: frames of look-ahead, 0 (the pose of frame n as frame n arrives) or 1 (once
+            frame n+1 has arrived).
+        alpha, beta: the pose loss's weights (paper §3.3's form).
+        nll_weight: weight of the covariance's negative log-likelihood.
+        truncate: frames between detaching the state in training (truncated BPTT).
+        method: the name in metrics.json and the report (default ``pe_online``, or
+            ``pe_online_lag0`` with lookahead 0).
+        learning_rate: the optimiser's learning rate.
+        optimizer, lr_scheduler: the optimiser class and its arguments, and a scheduler.
+    """
+
+    stage = STAGE
+    cpu_threads = 1
+
+    def __init__(
+        self,
+        hidden: int = 64,
+        fc_hidden: int = 32,
+        lookahead: int = 1,
+        alpha: float = 1.0,
+        beta: float = 1.0,
+        nll_weight: float = 0.1,
+        truncate: int = 32,
+        method: str | None = None,
+        learning_rate: float = 3e-4,
+        optimizer: OptimizerCallable = torch.optim.Adam,
+        lr_scheduler: LRSchedulerCallable | None = None,
+    ):
+        super().__init__(optimizer, lr_scheduler)
+        if lookahead not in (0, 1):
+            raise ConfigError(f"model.lookahead must be 0 or 1 frame, got {lookahead}")
+        if truncate < 1:
+            raise ConfigError(f"model.truncate must be at least 1 frame, got {truncate}")
+        self.save_hyperparameters(ignore=NOT_HYPERPARAMETERS)
+        self.network = OnlineFusionNet(hidden=hidden, fc_hidden=fc_hidden, lookahead=lookahead)
+        # Multipliers of the position and rotation variances, from the last validation.
+        self.register_buffer("variance_calibration", torch.ones(2))
+        self.register_buffer("has_statistics", torch.zeros((), dtype=torch.bool))
+        self.evaluation = CovarianceEvaluation()
+        self._validation_nees: list[torch.Tensor] = []
+
+    @property
+    def method(self) -> str:
+        if self.hparams.get("method"):
+            return self.hparams.method
+        return "pe_online" if self.hparams.lookahead == 1 else "pe_online_lag0"
+
+    def method_metrics(self) -> dict:
+        return {"lookahead_frames": self.hparams.lookahead, "learned": True,
+                "variance_calibration": self.variance_calibration.tolist()}
+
+    # -- scales ------------------------------------------------------------------------------
+    def set_statistics(self, training: list, validation: list, noise: NoiseModel) -> None:
+        """Input scales from the clean training tracks and the APR's error scale from the held-out
+        validation tracks (the training frames' errors are the APR's own images', far smaller than
+        on a new path); then the network starts as the steady-state filter of ``noise``."""
+        steps = torch.cat([track.dp[1:] for track in training])
+        turns = torch.cat([quaternion_log(track.dq[1:]) for track in training])
+        position_error = torch.cat([track.z_p - track.positions for track in validation])
+        rotation_error = torch.cat([rotation_errors(track.z_q, track.quaternions) for track in validation])
+        net = self.network
+        net.step_scale.fill_(float(steps.norm(dim=-1).median().clamp_min(1e-3)))
+        net.turn_scale.fill_(float(turns.norm(dim=-1).median().clamp_min(1e-4)))
+        net.innovation_scale.fill_(float(position_error.norm(dim=-1).median().clamp_min(0.05)))
+        net.rotation_scale.fill_(float(rotation_error.norm(dim=-1).median().clamp_min(0.01)))
+        net.initialise(noise)
+        self.has_statistics.fill_(True)
+
+    def on_fit_start(self) -> None:
+        if not bool(self.has_statistics):
+            datamodule = self.trainer.datamodule
+            noise = datamodule.noise_model()
+            self.set_statistics(datamodule.training_tracks(), datamodule.validation_tracks(), noise)
+
+    # -- the streams -------------------------------------------------------------------------
+    def run(self, batch: dict, truncate: int | None = None) -> tuple[torch.Tensor, ...]:
+        """The network over whole tracks or stretches: ``p (B, T', 3)``, ``q (B, T', 4)``,
+        ``log_variance (B, T', 6)`` (uncalibrated) and the frames they belong to ``(B, T')``."""
+        p, q, log_variance = self.network(batch["z_p"], batch["z_q"], batch["dp"], batch["dq"], truncate=truncate)
+        return p, q, log_variance, batch["frames"][:, :p.shape[1]]
+
+    def _loss(self, p, q, log_variance, batch):
+        length = p.shape[1]
+        p_true, q_true = batch["positions"][:, :length], batch["quaternions"][:, :length]
+        pose = pose_loss(p.flatten(0, 1), q.flatten(0, 1), p_true.flatten(0, 1), q_true.flatten(0, 1),
+                         alpha=self.hparams.alpha, beta=self.hparams.beta)
+        errors = torch.cat([p - p_true, rotation_errors(q, q_true)], dim=-1).detach()
+        nll = 0.5 * (errors.square() * torch.exp(-log_variance) + log_variance).mean()
+        return pose + self.hparams.nll_weight * nll, pose, nll
+
+    def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
+        p, q, log_variance, _ = self.run(batch, truncate=self.hparams.truncate)
+        loss, pose, nll = self._loss(p, q, log_variance, batch)
+        size = batch["z_p"].shape[0]
+        self.log("train/loss", loss, prog_bar=True, batch_size=size)
+        self.log("train/pose_loss", pose, batch_size=size)
+        self.log("train/nll", nll, batch_size=size)
+        self.log("train/position_error_m", (p - batch["positions"][:, :p.shape[1]]).norm(dim=-1).mean(),
+                 batch_size=size)
+        return loss
+
+    def _evaluate(self, batch: dict, prefix: str) -> None:
+        p, q, log_variance, frames = self.run(batch)
+        if p.shape[1] == 0:
+            return
+        loss, _, _ = self._loss(p, q, log_variance, batch)
+        self.log(f"{prefix}/loss", loss, batch_size=1)
+        length = p.shape[1]
+        p_true, q_true = batch["positions"][0, :length], batch["quaternions"][0, :length]
+        raw = diagonal_covariance(log_variance[0])
+        if prefix == "val":
+            errors = torch.cat([p[0] - p_true, rotation_errors(q[0], q_true)], dim=-1)
+            variances = log_variance[0].exp()
+            self._validation_nees.append(torch.stack([(errors[:, :3].square() / variances[:, :3]).sum(-1),
+                                                      (errors[:, 3:].square() / variances[:, 3:]).sum(-1)], -1))
+            covariance = raw
+        else:
+            covariance = raw * self.variance_calibration.view(2, 1, 1)
+        self.evaluation.update(batch["sequence"] * length, frames[0], p[0], q[0], p_true, q_true, covariance)
+
+    def on_validation_epoch_start(self) -> None:
+        super().on_validation_epoch_start()
+        self._validation_nees = []
+
+    def on_validation_epoch_end(self) -> None:
+        super().on_validation_epoch_end()
+        if self._validation_nees and not self.trainer.sanity_checking:
+            values = torch.cat(self._validation_nees).double()
+            # The factor that puts 95 % of the validation frames inside the 95 % ellipsoid.
+            factor = torch.quantile(values, 0.95, dim=0) / CHI2_3[95]
+            self.variance_calibration.copy_(factor.clamp_min(1e-6).to(self.variance_calibration))
+            self.log("val/variance_calibration_position", float(factor[0]))
+            consistency = self.evaluation.consistency()["overall"]
+            self.log("val/position_coverage_95_uncalibrated", consistency["position_coverage_95"])
+
+    def streaming_step(self, state, z_p, z_q, dp, dq):
+        """One frame as :meth:`OnlineFusionNet.step`, with the covariance calibrated:
+        ``(state, p, q, covariance (B, 2, 3, 3))``."""
+        state, p, q, log_variance = self.network.step(state, z_p, z_q, dp, dq)
+        return state, p, q, diagonal_covariance(log_variance) * self.variance_calibration.view(2, 1, 1)
