@@ -25,7 +25,9 @@ data:
   class_path: vipr.data.datamodule.PoseDataModule
   init_args:
     # Every third window, so that each frame passes the encoder about once per epoch, as in
-    # the APR and PoseNet: the same compute and the same frames for every method.
+    # the APR and PoseNet: the same compute and the same frames for every method. Batches of
+    # 11 windows (33 frames) give it about the APR's number of optimiser steps too, which a
+    # one-cycle schedule of a few hundred steps depends on.
     stride: 3
-    batch_size: 16
+    batch_size: 11
     lighting: true
