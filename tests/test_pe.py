@@ -228,3 +228,32 @@ def test_the_pe_refuses_a_validation_split_other_than_the_aprs(pipeline_run, syn
                                              str(out / "rpr" / "checkpoints" / "last.ckpt"))
     with pytest.raises(ConfigError, match="holdout_segments are holdout/0.2/1 .* trained with holdout/0.2/3"):
         inputs.frames()
+
+
+def test_e2e_on_3x3_zones_is_its_own_row(pipeline_run, synthetic_root, tmp_path, capsys):
+    """Paper §6's E2E variant on 3 × 3 flow zones: the shipped overlay on the RPR and on the E2E
+    stage started from it; it reports as `e2e_zones3`, beside the 16 × 16 E2E in one report."""
+    _, out = pipeline_run
+    common = ["--config", str(DEBUG), "--config", str(CONFIGS / "overlays" / "zones3.yaml"),
+              "--dataset.root", str(synthetic_root), "--dataset.holdout_fraction", "0.2",
+              "--dataset.cache_dir", str(tmp_path / "cache"), "--trainer.logger", "false"]
+    rpr = tmp_path / "rpr_zones3"
+    assert main(["fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"), *common,
+                 "--trainer.default_root_dir", str(rpr)]) == 0
+    e2e = tmp_path / "e2e_zones3"
+    stage = ["--config", str(CONFIGS / "e2e_quickstart.yaml"), *common, "--trainer.default_root_dir", str(e2e),
+             "--model.apr_checkpoint", str(out / "apr" / "checkpoints" / "last.ckpt"),
+             "--model.rpr_checkpoint", str(rpr / "checkpoints" / "last.ckpt")]
+    assert main(["fit", *stage]) == 0
+    assert main(["test", *stage, "--ckpt_path", str(e2e / "checkpoints" / "last.ckpt")]) == 0
+    assert json.loads((e2e / "metrics.json").read_text())["method"] == "e2e_zones3"
+    # The 16 × 16 RPR under a 3 × 3 E2E is refused, naming the setting and the RPR.
+    capsys.readouterr()
+    code = main(["fit", *stage, "--trainer.default_root_dir", str(tmp_path / "mixed"),
+                 "--model.rpr_checkpoint", str(out / "rpr" / "checkpoints" / "last.ckpt")])
+    last_line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 2 and "dataset.flow is" in last_line and "'zones': 16" in last_line, last_line
+    assert main(["report", str(out / "apr"), str(out / "e2e"), str(e2e), "--out", str(tmp_path / "report")]) == 0
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert {"e2e", "e2e_zones3"} <= set(report["methods"])
+    assert "ViPR E2E, 3×3 zones (paper §6)" in (tmp_path / "report" / "report.md").read_text()

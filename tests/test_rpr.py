@@ -164,3 +164,32 @@ def test_the_rpr_has_the_papers_parameter_count_up_to_pytorchs_second_lstm_bias_
     assert head == 64 * 16 + 16 + 16 * 7 + 7
     assert lstm + head == sum(parameter.numel() for parameter in network.parameters()) == 215_687
     assert 215_687 - 214_605 == 3 * 4 * 64 + head - (64 * 13 + 13)
+
+
+def test_flow_zones_is_one_setting_the_rpr_its_checkpoint_and_the_cache_follow(synthetic_root, tmp_path, capsys):
+    """`dataset.flow.zones` (the shipped 3 × 3 overlay) builds an RPR on 2·3² features a pair; its
+    checkpoint tests at that size; data of another zone count is refused by name; 3 × 3 and
+    16 × 16 entries never share a cache key."""
+    run = tmp_path / "zones3"
+    args = ["--config", str(CONFIGS / "rpr_quickstart.yaml"), "--config", str(CONFIGS / "overlays" / "debug.yaml"),
+            "--config", str(CONFIGS / "overlays" / "zones3.yaml"), "--dataset.root", str(synthetic_root),
+            "--dataset.cache_dir", str(tmp_path / "cache"), "--trainer.logger", "false",
+            "--trainer.default_root_dir", str(run)]
+    assert main(["fit", *args]) == 0
+    last = run / "checkpoints" / "last.ckpt"
+    checkpoint = torch.load(last, weights_only=True)
+    assert checkpoint["hyper_parameters"]["zones"] == 3
+    assert checkpoint["state_dict"]["network.lstm.weight_ih_l0"].shape == (4 * 128, 18)
+    assert main(["test", *args, "--ckpt_path", str(last)]) == 0
+    assert json.loads((run / "metrics.json").read_text())["stage"] == "rpr"
+    capsys.readouterr()
+    code = main(["test", *args, "--dataset.flow.zones", "16", "--ckpt_path", str(last)])
+    last_line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 2 and "model.zones is 3 but dataset.flow.zones is 16" in last_line, last_line
+    code = main(["fit", *args, "--model.zones", "4", "--trainer.default_root_dir", str(tmp_path / "other")])
+    last_line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 2 and "model.zones is 4 but dataset.flow.zones is 3" in last_line, last_line
+    keys = {zones: FlowSettings(backend="dis", zones=zones).build_cache(tmp_path / "keys", FlowSettings(backend="dis")
+                                                                       .build_backend()).key_for_digests("a", "b")
+            for zones in (3, 16)}
+    assert keys[3] != keys[16]

@@ -9,6 +9,7 @@ Example (YAML)::
                                 # (FlowNet2-S_checkpoint.pth.tar), or torchvision's name for RAFT
                                 # (Raft_Small_Weights.C_T_V2, default)
         options: {preset: medium}
+        zones: 16               # zones per side of the RPR's input (paper §3.2: 16; §6 also tries 3)
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from vipr.flow.backend import FlowBackend
 from vipr.flow.cache import FlowCache
 from vipr.flow.factory import build_flow_backend
 from vipr.flow.preprocessing import FlowPreprocessing
+from vipr.flow.zones import ZONES
 
 
 @dataclass
@@ -38,6 +40,10 @@ class FlowSettings:
             flow; None keeps the stored size.
         crop: side of the centre crop the flow is computed on (the paper: 224, the APR's crop);
             None uses the whole frame.
+        zones: zones per side of the flow field: the RPR reads ``2 · zones²`` features per pair
+            (paper §3.2: 16 × 16; §6's end-to-end variant also tries 3 × 3). The RPR and E2E
+            stages take it from here (``vipr fit`` sets their ``model.zones``), the PE from the
+            RPR checkpoint; the flow cache keys include it.
         units: zone features in ``pixels`` (the paper's fixed-size crops) or as a ``fraction`` of
             the image width and height (for mixing image sizes).
         store_flow: also cache the full flow fields (float16), to look at them.
@@ -49,6 +55,7 @@ class FlowSettings:
     options: dict[str, Any] = field(default_factory=dict)
     short_side: int | None = None
     crop: int | None = None
+    zones: int = ZONES
     units: Literal["pixels", "fraction"] = "pixels"
     store_flow: bool = False
     batch_size: int = 16
@@ -58,4 +65,4 @@ class FlowSettings:
 
     def build_cache(self, root: Path, backend: FlowBackend) -> FlowCache:
         return FlowCache(root, backend=backend, preprocessing=FlowPreprocessing(self.short_side, self.crop),
-                         units=self.units, store_flow=self.store_flow)
+                         zones=self.zones, units=self.units, store_flow=self.store_flow)

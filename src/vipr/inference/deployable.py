@@ -9,7 +9,7 @@ around its network, so that splitting the APR into encoder and heads changes no 
 * :class:`DeployedHeads`: the three per-position heads on cached features ``(B, 3, features)`` →
   ``p (B, 3, 3)`` metres (``position_mean + position_scale · p``, as ``APRModule.forward``),
   ``q (B, 3, 4)`` (w, x, y, z), unnormalised; ``at(features, i)``: position i only.
-* :class:`DeployedRPR`: zone features ``(B, 3, 512)`` in pixels → ``Δp (B, 3, 3)`` metres in each
+* :class:`DeployedRPR`: zone features ``(B, 3, 2·zones²)`` in pixels → ``Δp (B, 3, 3)`` metres in each
   pair's first camera frame, ``Δq (B, 3, 4)`` (``RPRModule.forward``, its ``input_scale``; §3.2).
 * :class:`DeployedPE`: ``PEModule.estimate(p, q, Δp, Δq)`` → ``p_t (B, 3)`` metres, ``q_t (B, 4)`` (§3.3).
 * :class:`DeployedFrameHead`, :class:`OnlinePEStep`: for the online PE, the APR head of one frame, and
@@ -83,7 +83,7 @@ class DeployedHeads(nn.Module):
 
 
 class DeployedRPR(nn.Module):
-    """The RPR network with its input scaling: zone features ``(B, 3, 512)`` → ``Δp``, ``Δq``."""
+    """The RPR network with its input scaling: zone features ``(B, 3, 2·zones²)`` → ``Δp``, ``Δq``."""
 
     def __init__(self, rpr: nn.Module):
         super().__init__()

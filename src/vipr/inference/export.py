@@ -7,7 +7,7 @@ writes into ``--out``:
 =====================  ================================================================================
 ``apr_encoder.pt2``    ``(N, 3, H, W)`` centre-cropped RGB in [0, 1] → ``(N, F)`` features (normalisation inside)
 ``apr_heads.pt2``      ``(B, 3, F)`` features of t-1, t, t+1 → ``p (B, 3, 3)`` metres, ``q (B, 3, 4)``
-``rpr.pt2``            ``(B, 3, 512)`` zone features (pixels) → ``Δp (B, 3, 3)``, ``Δq (B, 3, 4)``
+``rpr.pt2``            ``(B, 3, 2·zones²)`` zone features (pixels) → ``Δp (B, 3, 3)``, ``Δq (B, 3, 4)``
 ``pe.pt2``             ``p, q, Δp, Δq`` → ``p_t (B, 3)`` metres, ``q_t (B, 4)`` (w, x, y, z)
 ``vipr_export.json``   the preprocessing (sizes, crop, flow backend and settings), shapes, conventions
 =====================  ================================================================================
@@ -21,7 +21,7 @@ with AOTInductor for C++). TorchScript is deprecated in torch 2.14 and ONNX woul
 The optical flow is **not** in the exported graphs: DIS is OpenCV code, and the resize, crop and
 zone averaging around it stay in the runtime (the JSON says exactly which). A runtime computes
 zone features as :func:`vipr.flow.zones.zone_features` does: the mean u and v of the flow over
-16 × 16 area zones, all u zones row-major, then all v zones.
+``flow.zones`` × ``flow.zones`` area zones (16 by default), all u zones row-major, then all v zones.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ import torch
 from torch import nn
 from torch.export import Dim
 
-from vipr.flow.zones import ZONES, feature_size
+from vipr.flow.zones import feature_size
 from vipr.inference.streaming import StreamingViPR
 from vipr.core.files import atomic_write_bytes, atomic_write_json
 
@@ -57,7 +57,7 @@ def example_inputs(vipr: StreamingViPR, batch: int = 2) -> dict[str, tuple[torch
         q = torch.nn.functional.normalize(torch.randn(batch, 4, device=device), dim=-1)
         state = vipr.online.network.start(torch.randn(batch, 3, device=device), q)
         return {"apr_encoder": encoder, "apr_head": (torch.randn(batch, features, device=device),),
-                "rpr": (torch.randn(batch, 2, feature_size(ZONES), device=device),),
+                "rpr": (torch.randn(batch, 2, feature_size(settings.flow.zones), device=device),),
                 "pe_step": (*state, torch.randn(batch, 3, device=device), q, 0.1 * torch.randn(batch, 3, device=device),
                             q)}
     context = vipr.context
@@ -65,7 +65,7 @@ def example_inputs(vipr: StreamingViPR, batch: int = 2) -> dict[str, tuple[torch
     return {
         "apr_encoder": encoder,
         "apr_heads": (torch.randn(batch, 3, features, device=device),),
-        "rpr": (torch.randn(batch, 3, feature_size(ZONES), device=device),),
+        "rpr": (torch.randn(batch, 3, feature_size(settings.flow.zones), device=device),),
         "pe": (torch.randn(batch, context, 3, device=device), q, 0.1 * torch.randn(batch, context, 3, device=device), q),
     }
 
@@ -140,8 +140,8 @@ def manifest(vipr: StreamingViPR, checkpoints: dict[str, str]) -> dict:
             "apr_steps": "BGR decode; resize shorter side to short_side (cv2.INTER_AREA); RGB; centre crop crop×crop "
                    "(top-left ((H-crop)//2, (W-crop)//2)); /255 → apr_encoder (it normalises itself)",
             "flow_steps": "resize shorter side to flow.short_side (INTER_AREA); RGB; centre crop flow.crop; uint8 RGB → "
-                    "backend; zone features: mean u, v over 16×16 area zones, u zones row-major then v zones, "
-                    "(512,) per pair, in flow.units",
+                    "backend; zone features: mean u, v over flow.zones × flow.zones area zones, u zones row-major "
+                    "then v zones, (2·flow.zones²,) per pair, in flow.units",
         },
         "window": "frames t-1, t, t+1, t+2; apr_heads on the encoder features of t-1, t, t+1; rpr on the pairs "
                   "(t-1,t), (t,t+1), (t+1,t+2); pe → pose of frame t",

@@ -43,7 +43,7 @@ from vipr.core.images import resized_rgb
 from vipr.data.records import CENTRE
 from vipr.flow.backend import FlowBackend
 from vipr.flow.preprocessing import FlowPreprocessing
-from vipr.flow.zones import ZONES, zone_features
+from vipr.flow.zones import zone_features
 from vipr.inference.settings import InputSettings, input_settings, pe_stage_checkpoints
 from vipr.inference.deployable import DeployedEncoder, DeployedHeads, DeployedPE, DeployedRPR
 from vipr.stages.apr import APRModule
@@ -151,7 +151,7 @@ class StreamingViPR:
         """Forget the stream (start of a new sequence)."""
         self.frames_seen = 0
         self.features: deque[torch.Tensor] = deque(maxlen=3)  # (features,) of the last 3 frames
-        self.zones: deque[torch.Tensor] = deque(maxlen=3)  # (512,) of the last 3 pairs
+        self.zones: deque[torch.Tensor] = deque(maxlen=3)  # (2·zones²,) of the last 3 pairs
         # With a PE context K > 3: the centre predictions (p, q, dp, dq), (1, ·) each, of the last K windows.
         self.track: deque[tuple[torch.Tensor, ...]] = deque(maxlen=self.context)
         self.previous_flow_frame: torch.Tensor | None = None
@@ -181,9 +181,9 @@ class StreamingViPR:
         return image[None].to(self.flow_device)
 
     def pair_zones(self, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
-        """Zone features ``(512,)`` of the pair (first → second), on the networks' device."""
+        """Zone features ``(2·zones²,)`` of the pair (first → second), on the networks' device."""
         flow = self.flow_backend(first, second)
-        return zone_features(flow, ZONES, self.settings.flow.units)[0].to(self.device)
+        return zone_features(flow, self.settings.flow.zones, self.settings.flow.units)[0].to(self.device)
 
     def predictions(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """What the PE reads of the buffered window: the APR's ``p``, ``q`` and the RPR's ``Δp``, ``Δq``.

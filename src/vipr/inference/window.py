@@ -18,7 +18,7 @@ from vipr.core.images import resized_rgb
 from vipr.data.records import CENTRE
 from vipr.flow.backend import FlowBackend
 from vipr.flow.preprocessing import FlowPreprocessing
-from vipr.flow.zones import ZONES, window_zone_features
+from vipr.flow.zones import window_zone_features
 from vipr.inference.settings import InputSettings
 
 
@@ -50,7 +50,8 @@ class WindowViPR:
         p, q = self.apr(images)
         flow_frames = torch.stack([self.flow_preprocessing.apply(resized_rgb(bgr, self.settings.flow.short_side))
                                    for bgr in frames])[None].to(self.flow_device)
-        zones = window_zone_features(self.flow_backend, flow_frames, ZONES, self.settings.flow.units)
+        zones = window_zone_features(self.flow_backend, flow_frames, self.settings.flow.zones,
+                                     self.settings.flow.units)
         dp, dq = self.rpr(zones.to(self.device))
         return p, q, dp, dq
 

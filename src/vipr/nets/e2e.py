@@ -14,7 +14,7 @@ from vipr.nets.apr import Backbone, Encoder, PoseHead
 
 
 class EndToEndPoseNet(nn.Module):
-    """``images (B, 3, 3, H, W)``, ``zones (B, 3, 512)`` → p ``(B, 3, 3)``, q ``(B, 3, 4)`` (unnormalised).
+    """``images (B, 3, 3, H, W)``, ``zones (B, 3, F)`` (F = 2·zones², 512 for 16 × 16) → p ``(B, 3, 3)``, q ``(B, 3, 4)`` (unnormalised).
 
     Args:
         head_width, dropout: the per-frame heads (as the APR's).

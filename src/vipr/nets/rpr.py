@@ -1,8 +1,9 @@
 """The relative pose regression network (paper §3.2): stacked LSTMs over optical-flow zone features.
 
 Input: the zone features of the three frame pairs (t-1,t), (t,t+1), (t+1,t+2) of a window,
-``(B, 3, 512)`` (16×16 zones × mean u, v; see :mod:`vipr.flow.zones`). Three stacked LSTMs run
-over the three pairs; two dense layers regress each pair's relative pose: the displacement
+``(B, 3, 2·Z²)``: the mean u and v in each of Z × Z zones (:mod:`vipr.flow.zones`; Z is
+``dataset.flow.zones``, the paper's 16 gives 512). Three stacked LSTMs run over the three pairs;
+two dense layers regress each pair's relative pose: the displacement
 ``Δp`` in the first camera's frame (3) and the rotation ``Δq`` (4), docs/design.md §2.
 """
 

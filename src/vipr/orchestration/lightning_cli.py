@@ -101,6 +101,9 @@ class ViprCLI(LightningCLI):
         subcommand = self.config.get("subcommand")
         check_options(self.config[subcommand] if subcommand else self.config)
 
+    def before_instantiate_classes(self) -> None:
+        link_zones(self.config[self.subcommand] if self.subcommand else self.config)
+
     def instantiate_trainer(self, **kwargs):
         trainer_config = self._get(self.config_init, "trainer", default={})
         root = Path(trainer_config.get("default_root_dir") or "runs/default")
@@ -202,6 +205,24 @@ class ViprCLI(LightningCLI):
             # `last` also considers SLURM hpc checkpoints; see vipr.orchestration.checkpoint_io.
             kwargs["ckpt_path"] = resolve_ckpt_path(self.trainer, subcommand, kwargs["ckpt_path"])
         return kwargs
+
+
+def link_zones(config) -> None:
+    """The flow's zone count has one owner, ``dataset.flow.zones`` (vipr.flow.settings): a stage
+    whose network reads zone features (``model.zones``, None by default) is built for it. A
+    ``model.zones`` given otherwise (or restored from a checkpoint) must agree."""
+    model = config.get("model")
+    arguments = model.get("init_args") if model is not None and hasattr(model, "get") else None
+    if arguments is None or "zones" not in arguments:
+        return
+    zones = config.get("dataset.flow.zones")
+    if zones is None:
+        return
+    if arguments.zones is None:
+        arguments.zones = zones
+    elif arguments.zones != zones:
+        raise ConfigError(f"model.zones is {arguments.zones} but dataset.flow.zones is {zones}; the network must "
+                          "read the zone count the data module serves (set dataset.flow.zones only)")
 
 
 def raised_in_lightning(error: BaseException) -> bool:

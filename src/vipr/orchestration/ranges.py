@@ -127,6 +127,7 @@ BY_NAME: dict[str, Range | tuple[Range, ...]] = {
     "hidden_size": count(1, MAX_WIDTH),
     "fc_hidden": count(1, MAX_WIDTH),
     "layers": count(1, 64),
+    "zones": count(1, 256),  # flow zones per side (paper: 16)
     # batches, workers and frame counts
     "batch_size": count(1, MAX_BATCH),
     "prediction_batch_size": count(1, MAX_BATCH),

@@ -47,6 +47,8 @@ METHODS: dict[str, Method] = {
                          True, paper=True),
     "e2e": Method("ViPR E2E (paper §6)", "image t and the RPR LSTM's output for the pair (t, t+1)", 1, True,
                   paper=True),
+    "e2e_zones3": Method("ViPR E2E, 3×3 zones (paper §6)", "image t and the RPR LSTM's output for the pair (t, t+1), "
+                         "on 3 × 3 flow zones", 1, True, paper=True),
     "pe_online": Method("online PE (ours)", "each frame's APR pose and RPR step, state carried along the stream",
                         1, True),
     "pe_online_lag0": Method("online PE, lag 0 (ours)",
@@ -64,8 +66,8 @@ METHODS: dict[str, Method] = {
 }
 
 #: Table 1's columns first, in the paper's order; then the online fusions, then the smoothers.
-ORDER = ("posenet", "apr", "apr_lstm", "vipr_paper", "e2e", "fusion_ekf_causal", "pe_online_lag0", "fusion_ekf",
-         "pe_online", "vipr_project", "pe_votes", "pe_votes_no_remedy", "fusion_ekf_rts")
+ORDER = ("posenet", "apr", "apr_lstm", "vipr_paper", "e2e", "e2e_zones3", "fusion_ekf_causal", "pe_online_lag0",
+         "fusion_ekf", "pe_online", "vipr_project", "pe_votes", "pe_votes_no_remedy", "fusion_ekf_rts")
 
 
 #: Pairs compared seed by seed in a report over seeds: each method against the baseline of the
@@ -77,12 +79,17 @@ COMPARISONS = (("pe_online", "fusion_ekf"), ("pe_online_lag0", "fusion_ekf_causa
 
 def method(key: str) -> Method:
     """The method of ``key``; an unknown key (a user's own) is labelled by itself, and
-    ``fusion_ekf_lag<k>`` is the EKF at a lag of k frames."""
+    ``fusion_ekf_lag<k>`` is the EKF at a lag of k frames, ``e2e_zones<Z>`` the E2E variant on
+    Z × Z flow zones."""
     if key in METHODS:
         return METHODS[key]
     if key.startswith("fusion_ekf_lag") and key[len("fusion_ekf_lag"):].isdigit():
         lag = int(key[len("fusion_ekf_lag"):])
         return Method(f"EKF, lag {lag}", METHODS["fusion_ekf"].reads, lag, False)
+    if key.startswith("e2e_zones") and key[len("e2e_zones"):].isdigit():
+        zones = int(key[len("e2e_zones"):])
+        return Method(f"ViPR E2E, {zones}×{zones} zones", METHODS["e2e"].reads + f", on {zones} × {zones} flow zones",
+                      1, True, paper=False)
     return Method(key, "", None, True)
 
 

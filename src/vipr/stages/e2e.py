@@ -12,6 +12,7 @@ RPR's); a mismatch is refused, naming the key.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Literal
 
@@ -22,13 +23,15 @@ from vipr.core.errors import ConfigError
 from vipr.core.geometry import pose_loss
 from vipr.data.records import CENTRE
 from vipr.data.settings import StageInputs
+from vipr.flow.settings import FlowSettings
+from vipr.flow.zones import ZONES, feature_size
 from vipr.nets.apr import Backbone
 from vipr.nets.e2e import EndToEndPoseNet
 from vipr.stages import checkpoints
 from vipr.stages.apr import APRModule, standardise_each
 from vipr.stages.base import NOT_HYPERPARAMETERS, AbsolutePoseStage, encoder_and_rest
 from vipr.stages.metrics import PoseEvaluation
-from vipr.stages.rpr import RPRModule
+from vipr.stages.rpr import RPRModule, check_zones
 
 STAGE = "e2e"
 WINDOW_FRAMES = [0, 1, 2]
@@ -41,6 +44,9 @@ class E2EModule(AbsolutePoseStage):
         apr_checkpoint, rpr_checkpoint: the stage checkpoints it starts from.
         head_width, dropout, rpr_hidden, rpr_layers: widths; None (the default): the stage
             checkpoints' (given ones must match them).
+        zones: flow zones per side of the RPR input (paper §6 tries 3 × 3 beside 16 × 16); None:
+            the RPR checkpoint's. ``vipr fit`` sets it from the dataset's ``flow.zones``, which
+            must match the RPR's.
         alpha, beta: loss weights on the poses of t-1, t, t+1 (as the APR's α₁, β₁).
         learning_rate: of the heads and the RPR LSTM.
         backbone_learning_rate: of the GoogLeNet encoder (smaller: it is already trained).
@@ -53,7 +59,6 @@ class E2EModule(AbsolutePoseStage):
     """
 
     stage = STAGE
-    method = "e2e"
     inputs = StageInputs(image_frames=(0, 1, 2), zones=True)
 
     def __init__(
@@ -64,6 +69,7 @@ class E2EModule(AbsolutePoseStage):
         dropout: float | None = None,
         rpr_hidden: int | None = None,
         rpr_layers: int | None = None,
+        zones: int | None = None,
         alpha: float = 1.0,
         beta: float = 30.0,
         learning_rate: float = 1e-4,
@@ -77,13 +83,13 @@ class E2EModule(AbsolutePoseStage):
         super().__init__(optimizer, lr_scheduler)
         self.save_hyperparameters(ignore=NOT_HYPERPARAMETERS)
         given = {"head_width": head_width, "dropout": dropout, "rpr_hidden": rpr_hidden, "rpr_layers": rpr_layers,
-                 "backbone": backbone}
+                 "zones": zones, "backbone": backbone}
         checkpoint_widths = stage_widths(apr_checkpoint, rpr_checkpoint) if None in given.values() else {}
         # Stored resolved, so that a checkpoint of this stage rebuilds without the stage checkpoints.
         self.hparams.update({name: checkpoint_widths[name] if value is None else value for name, value in given.items()})
         self.network = EndToEndPoseNet(head_width=self.hparams.head_width, dropout=self.hparams.dropout,
                                        rpr_hidden=self.hparams.rpr_hidden, rpr_layers=self.hparams.rpr_layers,
-                                       backbone=self.hparams.backbone)
+                                       zone_features=feature_size(self.hparams.zones), backbone=self.hparams.backbone)
         if self.hparams.backbone == "googlenet":
             self.network.encoder.network.transform_input = imagenet_input
         for name, value in (("image_mean", torch.full((3,), 0.5)), ("image_std", torch.full((3,), 0.25)),
@@ -91,6 +97,11 @@ class E2EModule(AbsolutePoseStage):
                             ("input_scale", torch.ones(())), ("initialised", torch.zeros((), dtype=torch.bool))):
             self.register_buffer(name, value)
         self.evaluation = PoseEvaluation()
+
+    @property
+    def method(self) -> str:
+        """``e2e`` on the paper's 16 × 16 zones; ``e2e_zones<Z>`` on Z × Z (§6's 3 × 3), a row of its own."""
+        return "e2e" if self.hparams.zones == ZONES else f"e2e_zones{self.hparams.zones}"
 
     def _checkpoint(self, stage: str) -> Path:
         return Path(self.hparams[f"{stage}_checkpoint"]).expanduser()
@@ -100,6 +111,8 @@ class E2EModule(AbsolutePoseStage):
         for stage, keys in (("apr", ("short_side", "crop")), ("rpr", ("flow",))):
             key, path = f"model.{stage}_checkpoint", self._checkpoint(stage)
             theirs = checkpoints.data_settings(checkpoints.read_stage_checkpoint(path, stage, key=key), key=key, path=path)
+            if isinstance(theirs.get("flow"), dict):  # an older RPR's record lacks the newer keys' defaults
+                theirs = {**theirs, "flow": dataclasses.asdict(FlowSettings(**theirs["flow"]))}
             for name in keys:
                 if ours[name] != theirs[name]:
                     raise ConfigError(f"dataset.{name} is {ours[name]!r} but the {stage.upper()} at {path} "
@@ -107,6 +120,7 @@ class E2EModule(AbsolutePoseStage):
 
     def setup(self, stage: str) -> None:
         super().setup(stage)
+        check_zones(self, self.hparams.zones, "model.zones")
         datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
         if stage != "fit" or datamodule is None:
             return
@@ -135,7 +149,7 @@ class E2EModule(AbsolutePoseStage):
         self.initialised.fill_(True)
 
     def forward(self, images: torch.Tensor, zones: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(B, 3, 3, H, W)`` images in [0, 1], ``(B, 3, 512)`` zones → p ``(B, 3, 3)`` metres, q ``(B, 3, 4)``."""
+        """``(B, 3, 3, H, W)`` images in [0, 1], ``(B, 3, 2·zones²)`` zones → p ``(B, 3, 3)`` metres, q ``(B, 3, 4)``."""
         if self.hparams.normalization == "image":
             normalised = standardise_each(images)
         else:
@@ -164,7 +178,7 @@ class E2EModule(AbsolutePoseStage):
 def widths_of(apr: dict, rpr: dict) -> dict:
     """The E2E network's widths from the APR's and RPR's hyperparameters (older checkpoints: the defaults)."""
     return {"head_width": apr.get("head_width", 2048), "dropout": apr.get("dropout", 0.5),
-            "rpr_hidden": rpr.get("hidden", 64), "rpr_layers": rpr.get("layers", 3),
+            "rpr_hidden": rpr.get("hidden", 64), "rpr_layers": rpr.get("layers", 3), "zones": rpr.get("zones", ZONES),
             "backbone": apr.get("backbone", "googlenet")}
 
 

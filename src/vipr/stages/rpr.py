@@ -10,8 +10,10 @@ from __future__ import annotations
 import torch
 from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 
+from vipr.core.errors import ConfigError
 from vipr.core.geometry import pose_loss, relative_pose
 from vipr.data.settings import StageInputs
+from vipr.flow.zones import ZONES, feature_size
 from vipr.nets.rpr import RelativePoseNet
 from vipr.stages.base import NOT_HYPERPARAMETERS, StageModule
 from vipr.stages.metrics import RelativeEvaluation
@@ -29,6 +31,9 @@ class RPRModule(StageModule):
 
     Args:
         hidden, layers, fc_hidden, dropout: :class:`RelativePoseNet`'s widths (paper: 3 LSTMs, 2 FC).
+        zones: flow zones per side of its input (``2 · zones²`` features per pair). None: the
+            dataset's ``flow.zones``, which ``vipr fit`` fills in (16 outside the CLI); a value
+            that differs from the data module's is refused when training starts.
         alpha, beta: α₂, β₂ of the loss (paper: α₂ = 1; β₂ grid-searched).
         input_scale: zone features (pixels) are multiplied by this before the LSTMs, to bring
             them near unit range.
@@ -47,6 +52,7 @@ class RPRModule(StageModule):
         layers: int = 3,
         fc_hidden: int = 16,
         dropout: float = 0.0,
+        zones: int | None = None,
         alpha: float = 1.0,
         beta: float = 10.0,
         input_scale: float = 0.1,
@@ -56,11 +62,18 @@ class RPRModule(StageModule):
     ):
         super().__init__(optimizer, lr_scheduler)
         self.save_hyperparameters(ignore=NOT_HYPERPARAMETERS)
-        self.network = RelativePoseNet(hidden=hidden, layers=layers, fc_hidden=fc_hidden, dropout=dropout)
+        # Stored resolved, so that the checkpoint rebuilds its network without the dataset.
+        self.hparams.zones = ZONES if zones is None else zones
+        self.network = RelativePoseNet(input_size=feature_size(self.hparams.zones), hidden=hidden, layers=layers,
+                                       fc_hidden=fc_hidden, dropout=dropout)
         self.evaluation = RelativeEvaluation()
 
+    def setup(self, stage: str) -> None:
+        super().setup(stage)
+        check_zones(self, self.hparams.zones, "model.zones")
+
     def forward(self, zones: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(B, 3, 512)`` zone features → ``Δp (B, 3, 3)`` metres, ``Δq (B, 3, 4)``."""
+        """``(B, 3, 2·zones²)`` zone features → ``Δp (B, 3, 3)`` metres, ``Δq (B, 3, 4)``."""
         return self.network(zones * self.hparams.input_scale)
 
     def _step(self, batch: dict):
@@ -94,3 +107,13 @@ class RPRModule(StageModule):
         self.log("test/rotation_median_deg", summary["rotation_median_deg"])
         for axis, value in summary["displacement_axis_median_m"].items():
             self.log(f"test/displacement_{axis}_median_m", value)
+
+
+def check_zones(module, zones: int, key: str) -> None:
+    """Refuse a network built for ``zones`` zones per side on data of another zone count."""
+    datamodule = getattr(module.trainer, "datamodule", None) if module._trainer is not None else None
+    flow = getattr(datamodule, "flow", None)
+    if flow is not None and flow.zones != zones:
+        raise ConfigError(f"{key} is {zones} but dataset.flow.zones is {flow.zones}: the network reads "
+                          f"{feature_size(zones)} zone features per pair, the data module serves "
+                          f"{feature_size(flow.zones)}")
