@@ -1,7 +1,7 @@
 """Accuracy against the paper's baselines and a classical fusion, on the synthetic presets.
 
-    python benchmarks/accuracy.py [--quick] [--presets industry2 industry3 sevenscenes] [--seeds 0 1 2] [--threads N]
-                                  [--accelerator gpu] [--budget apr=90 rpr=30 …]
+    python benchmarks/accuracy.py [--quick] [--presets industry1 industry2 industry3 sevenscenes] [--seeds 0 1 2]
+                                  [--threads N] [--accelerator gpu] [--budget apr=90 rpr=30 …] [--zones 3]
 
 Per preset: the data (``vipr synth``), then ``vipr pipeline`` on a pipeline YAML written
 here (stages apr, rpr, pe (the paper's PE, ``vipr_paper``), pe_online, posenet, apr_lstm, e2e, each
@@ -25,6 +25,9 @@ time (Lightning's ``max_time``; the stage stops at the budget or its epochs, whi
 and is tested as it is), so that a run fits a time box (``benchmarks/gpu.sh``: about 8 minutes on
 one GPU, data generation included).
 Finished stages are skipped on a rerun (the pipeline's done.json); ``--redo`` retrains.
+``--zones Z`` also trains an RPR and the E2E variant on Z × Z flow zones (``dataset.flow.zones``;
+paper §6 tries 3 × 3), with the rpr and e2e stages' own arguments, into ``rpr_zones<Z>`` and
+``e2e_zones<Z>`` beside the pipeline's folders; the report shows it as its own row.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-PRESETS = ("industry2", "industry3", "sevenscenes")
+PRESETS = ("industry1", "industry2", "industry3", "sevenscenes")
 STAGES = ("apr", "rpr", "pe", "pe_online", "posenet", "apr_lstm", "e2e")
 # The classical fusion of the apr and rpr runs: at the online PE's look-ahead (lag 1), causal (lag 0)
 # and the RTS smoother over the whole sequence (the pipeline's fusion stages).
@@ -50,7 +53,10 @@ WINDOW_STAGES = ("apr", "rpr", "posenet", "apr_lstm", "e2e")
 # --quick: frames per sequence (industry2 has 3 cameras, industry3 4 cameras and 2 training
 # drives, sevenscenes 1 camera and 2 training sequences), so a few hundred frames each, whole 43×32 frames,
 # and no loader workers (on 2 busy cores the worker processes only compete with training).
-QUICK_DATA = {"industry2": {"frames": 80, "width": 64, "height": 48},
+# industry1 has 8 cameras, 2 training runs and 8 test runs (one per challenge): 24 frames a sequence
+# give it about industry3's number of training images.
+QUICK_DATA = {"industry1": {"frames": 24, "width": 64, "height": 48},
+              "industry2": {"frames": 80, "width": 64, "height": 48},
               "industry3": {"frames": 40, "width": 64, "height": 48},
               "sevenscenes": {"frames": 100, "width": 64, "height": 48}}
 QUICK_IMAGES = {"short_side": 32, "crop": None}
@@ -115,8 +121,34 @@ def pipeline_yaml(preset: str, root: Path, out: Path, images: dict, epochs: dict
     return yaml.safe_dump(config, sort_keys=False)
 
 
+def train_other_zones(out: Path, pipeline: dict, zones: int) -> Path:
+    """The RPR and the E2E variant on ``zones`` × ``zones`` flow zones, from the pipeline's APR, with
+    the pipeline's dataset section and the rpr and e2e stages' configs and arguments; the tested
+    E2E run folder (``e2e_zones<Z>``). Skipped where it was tested before."""
+    import yaml
+
+    from vipr.orchestration.cli import main
+
+    dataset = out / f"dataset_zones{zones}.yaml"
+    dataset.write_text(yaml.safe_dump({"dataset": {**pipeline["dataset"], "flow": {
+        **pipeline["dataset"].get("flow", {}), "zones": zones}}}))
+    rpr, e2e = out / f"rpr_zones{zones}", out / f"e2e_zones{zones}"
+    for stage, folder, more in (("rpr", rpr, []),
+                                ("e2e", e2e, ["--model.init_args.apr_checkpoint", str(out / "apr" / "checkpoints" / "last.ckpt"),
+                                              "--model.init_args.rpr_checkpoint", str(rpr / "checkpoints" / "last.ckpt")])):
+        if (folder / "metrics.json").is_file():
+            continue
+        plan = pipeline["stages"][stage]
+        args = [arg for config in plan["configs"] for arg in ("--config", config)]
+        args += ["--config", str(dataset), *plan["arguments"], *more, "--trainer.default_root_dir", str(folder)]
+        for command in (["fit", *args], ["test", *args, "--ckpt_path", str(folder / "checkpoints" / "last.ckpt")]):
+            if main(command) != 0:
+                raise SystemExit(f"[accuracy] {out}: `vipr {command[0]}` of {folder.name} failed (see above)")
+    return e2e
+
+
 def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerator: str, redo: bool,
-               seed: int = 0, budget: dict[str, int] | None = None) -> dict:
+               seed: int = 0, budget: dict[str, int] | None = None, zones: int | None = None) -> dict:
     from vipr.orchestration.cli import main
     from vipr.runs.report import build_report, markdown
     from vipr.synth import synth
@@ -144,12 +176,18 @@ def run_preset(preset: str, quick: bool, base: Path, data_base: Path, accelerato
         metrics = json.loads((out / name / "metrics.json").read_text())
         print(f"[accuracy] {preset}: {metrics['method']} median {metrics['position_median_m']:.3f} m / "
               f"{metrics['orientation_median_deg']:.2f}°", flush=True)
-    report = build_report([out / stage for stage in (*STAGES, *FUSION)], out,
+    folders = [out / stage for stage in (*STAGES, *FUSION)]
+    if zones is not None:
+        import yaml
+
+        folders.append(train_other_zones(out, yaml.safe_load(config.read_text()), zones))
+    report = build_report(folders, out,
                           dataset={"root": str(root), "format": "7scenes", "scenes": None}, name=f"{preset} (seed {seed})")
     print(markdown(report), end="", flush=True)
     report["benchmark"] = {
         "mode": "quick" if quick else "full", "seed": seed, "data": {"root": str(root), **sizes},
-        "images": images, "epochs": epochs, "budget_s": budget or {}, "loader": loader, "holdout_fraction": HOLDOUT, "accelerator": accelerator,
+        "images": images, "epochs": epochs, "budget_s": budget or {}, "loader": loader, "holdout_fraction": HOLDOUT,
+        "accelerator": accelerator, "other_zones": zones,
         "wall_s": round(time.monotonic() - started, 1), "reused_stages": reused, **timings,
         "load_average_start": round(load_start, 2), "load_average_end": round(load_average(), 2),
         "noise": json.loads((out / "fusion_ekf" / "metrics.json").read_text())["noise"],
@@ -246,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", help="result file (default benchmarks/results/accuracy.json; presets merged in)")
     parser.add_argument("--budget", nargs="+", default=[], metavar="STAGE=SECONDS",
                         help="training time per stage, e.g. apr=90 rpr=30 (Lightning's max_time)")
+    parser.add_argument("--zones", type=int, choices=range(1, 17), metavar="Z",
+                        help="also the RPR and the E2E variant on Z × Z flow zones (paper §6: 3), as e2e_zones<Z>")
     options = parser.parse_args(argv)
     budget = parse_budget(options.budget)
 
@@ -265,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     results = {}
     for preset in options.presets:
         runs = {seed: run_preset(preset, options.quick, base, data_base, options.accelerator, options.redo, seed,
-                                 budget) for seed in options.seeds}
+                                 budget, options.zones) for seed in options.seeds}
         results[preset] = {"seeds": {str(seed): report for seed, report in runs.items()}, "summary": seed_summary(runs)}
     text = summary_text({preset: result["summary"] for preset, result in results.items()})
     print("\n" + text, end="")

@@ -124,8 +124,8 @@ def test_console_script_help():
 def test_synth_command_errors_exit_2(tmp_path):
     result = run_vipr("synth", "--preset", "nope", "--out", tmp_path / "out")
     assert result.returncode == 2
-    assert result.stderr.strip() == ("vipr: error: unknown preset 'nope'; choose one of: quickstart, industry2, "
-                                     "industry3, sevenscenes")
+    assert result.stderr.strip() == ("vipr: error: unknown preset 'nope'; choose one of: quickstart, industry1, "
+                                     "industry2, industry3, sevenscenes")
     assert not (tmp_path / "out").exists()
 
 

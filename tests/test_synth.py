@@ -270,7 +270,7 @@ def test_failure_leaves_no_output(tmp_path: Path, monkeypatch):
     monkeypatch.setattr(generation_module, "write_pose", failing_write_pose)
     out = tmp_path / "data" / "quickstart"
     with pytest.raises(RuntimeError, match="disk full"):
-        synth(preset="quickstart", out=str(out), width=32, height=24, frames=3, progress=False, workers=1)
+        synth(preset="quickstart", out=str(out), width=32, height=24, frames=4, progress=False, workers=1)
     assert not out.exists()
     assert list(out.parent.iterdir()) == []
 
@@ -322,7 +322,7 @@ def test_errors_name_the_value_and_the_allowed_ones(tmp_path: Path):
 
 
 def test_presets_are_valid():
-    assert set(PRESETS) == {"quickstart", "industry2", "industry3", "sevenscenes"}
+    assert set(PRESETS) == {"quickstart", "industry1", "industry2", "industry3", "sevenscenes"}
     for name, preset in PRESETS.items():
         assert preset.name == name
         assert preset.problems() == []
@@ -389,3 +389,31 @@ def test_effects_lighting_and_blur():
     blurred = motion_blur(colour, depth, K, pose, instants)
     horizontal = lambda image: (image[..., 1:] - image[..., :-1]).abs().mean()  # noqa: E731
     assert horizontal(blurred) < 0.6 * horizontal(colour)
+
+
+def test_industry1_has_eight_cameras_and_a_test_run_per_challenge(tmp_path):
+    """Paper §4.1, Scenario #1: eight 60° cameras at 1.7 m, horizontal and vertical zig-zag
+    training, one named test run per challenge, the motion-artifacts run on a forklift at 2.26 m;
+    each test run is a row of the report (its cameras' sequences carry the run's name)."""
+    from vipr.runs.artifacts import ground_truth_streams
+
+    preset = PRESETS["industry1"]
+    assert len(preset.rig.cameras) == 8 and preset.rig.horizontal_fov_deg == 60.0
+    assert [run.trajectory for run in preset.runs if run.split == "train"] == ["zigzag-horizontal", "zigzag-vertical"]
+    challenges = {"scale-transition", "cross", "large-scale", "small-scale", "generalize-open", "generalize-racks",
+                  "motion-artifacts", "volatility"}
+    assert {run.name for run in preset.runs if run.split == "test"} == {f"test-{name}" for name in challenges}
+    root = synth(preset="industry1", out=str(tmp_path / "industry1"), width=32, height=24, frames=4, progress=False,
+                 workers=1)
+    streams = ground_truth_streams(root, "7scenes", None)
+    assert len(streams) == 8 * 8
+    runs = {values[5] for values in streams.values()}
+    assert runs == {f"test-{name}" for name in challenges} and {values[3] for values in streams.values()} == set(
+        preset.rig.cameras)
+    heights = {values[5]: float(values[0][:, 2].mean()) for values in streams.values()}
+    assert heights["test-motion-artifacts"] == pytest.approx(2.26, abs=0.05)
+    assert heights["test-cross"] == pytest.approx(1.7, abs=0.05)
+    # Each run keeps to its part of the free region: the small-scale run beside the rack block (low x).
+    region = build_scene(preset.scene, 0).region
+    small = [values[0][:, 0] for values in streams.values() if values[5] == "test-small-scale"]
+    assert max(float(x.max()) for x in small) <= region.x0 + 0.3 * region.width + 0.3

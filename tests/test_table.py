@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from vipr.core.errors import ConfigError
-from vipr.runs.report import improvement, markdown, pooled_improvement
+from vipr.runs.report import grouped_rows, improvement, markdown, pooled_improvement
 
 # The paper's Table 1, 7-Scenes: APR-only and ViPR median position errors (m) and each row's
 # improvement (%) as printed; the printed improvements come from unrounded medians.
@@ -93,3 +93,23 @@ def test_a_rigs_test_streams_are_rows_per_camera():
                       "cameras": {"hall/seq-04": "cam0", "hall/seq-05": "cam1"}})
     assert "| hall/seq-04 (cam0) | 0.22 / 10.0 | 0.16 / 10.0 | +27.3 % |" in table
     assert "| hall/seq-05 (cam1) |" in table
+
+
+def test_several_test_runs_are_a_row_each_and_the_cameras_a_row_each():
+    # industry1 (paper §4.1, Scenario #1): one test run per challenge, eight cameras on each.
+    methods = methods_from({"h/seq-01": (0.2, 0.1), "h/seq-02": (0.4, 0.3), "h/seq-03": (1.0, 0.5),
+                            "h/seq-04": (2.0, 1.5)})
+    runs = {"h/seq-01": "test-cross", "h/seq-02": "test-cross", "h/seq-03": "test-volatility",
+            "h/seq-04": "test-volatility"}
+    cameras = {"h/seq-01": "cam0", "h/seq-02": "cam1", "h/seq-03": "cam0", "h/seq-04": "cam1"}
+    for method in methods.values():
+        method["runs"] = grouped_rows(method["sequences"], runs)
+        method["camera_rows"] = grouped_rows(method["sequences"], cameras)
+    table = markdown({"dataset": "industry1", "methods": methods, "improvement_percent": improvement(methods),
+                      "cameras": cameras, "sequence_runs": runs})
+    assert "| test-cross | 0.30 / 10.0 | 0.20 / 10.0 | +33.3 % |" in table
+    assert "| test-volatility | 1.50 / 10.0 | 1.00 / 10.0 | +33.3 % |" in table
+    assert "| cam0 (all runs) | 0.60 / 10.0 | 0.30 / 10.0 | +50.0 % |" in table
+    assert "seq-01" not in table
+    # ∅ total: the mean of the sequences' medians, which with the same cameras on every run is the mean of the run rows.
+    assert "| **∅ total** | 0.90 / 10.0 | 0.60 / 10.0 |" in table

@@ -125,7 +125,9 @@ def ground_truth(root: str | Path, format: str, scenes: list[str] | None) -> dic
 
 
 def ground_truth_streams(root: str | Path, format: str, scenes: list[str] | None) -> dict:
-    """sequence → (positions, quaternions, timestamps, camera name, frame rate in Hz or None) of the test split."""
+    """sequence → (positions, quaternions, timestamps, camera name, frame rate in Hz or None, run name or
+    None) of the test split; the run is the recording a camera's sequence belongs to, where the
+    dataset says (the synthetic ``sequences.json``: industry1 has one test run per challenge)."""
     from vipr.data.readers import read_sequences
 
     truth = {}
@@ -133,7 +135,7 @@ def ground_truth_streams(root: str | Path, format: str, scenes: list[str] | None
         timestamps = (sequence.timestamps if sequence.timestamps is not None
                       else torch.arange(len(sequence), dtype=torch.float64))
         truth[sequence.name] = (sequence.positions, sequence.quaternions, timestamps, sequence.camera,
-                                frame_rate(sequence))
+                                frame_rate(sequence), sequence.metadata.get("run"))
     return truth
 
 

@@ -16,7 +16,9 @@ Outputs (in ``--out``):
   of the median position error; ``improvement_pooled_percent`` the same of the median over all
   test frames pooled (``overall``).
 * ``report.md``: the table, one row per test sequence, the ∅ total row and the pooled row, and
-  the recall of every method.
+  the recall of every method. A dataset with several test runs of a multi-camera rig (industry1:
+  one run per challenge) has a row per run and a row per camera instead (``runs`` and
+  ``camera_rows`` of each method in report.json: the mean of the sequences' medians).
 * ``trajectories.png`` (the paper's Fig. 4: ground truth, APR and ViPR from above),
   ``rpr_displacements.png`` (Fig. 5: the RPR's displacements per axis against the truth),
   ``error_cdf.png`` (position error CDFs of every method).
@@ -67,6 +69,18 @@ def summarise(run: MethodRun) -> dict:
                     for key in ("position_median_m", "orientation_median_deg")} if rows else {}
     return {"overall": overall, "sequences": sequences, "mean_of_rows": mean_of_rows,
             "lookahead_frames": lookahead(run.method, run.metrics), "learned": describe(run.method).learned}
+
+
+def grouped_rows(sequences: dict, group_of: dict) -> dict:
+    """``{group: {position_median_m, orientation_median_deg}}``: the mean of the medians of the
+    sequences in each group (a test run's cameras, or a camera's runs)."""
+    groups: dict[str, list[dict]] = {}
+    for name, row in sequences.items():
+        if name in group_of and "position_median_m" in row:
+            groups.setdefault(group_of[name], []).append(row)
+    return {group: {key: statistics.fmean(row[key] for row in rows) for key in ("position_median_m",
+                                                                              "orientation_median_deg")}
+            for group, rows in sorted(groups.items())}
 
 
 def gain(apr: dict | None, vipr: dict | None) -> float | None:
@@ -161,9 +175,16 @@ def markdown(report: dict) -> str:
         return "| " + " | ".join(cells) + " |"
 
     cameras = report.get("cameras", {})
-    for sequence in sequences:
-        row_label = f"{sequence} ({cameras[sequence]})" if sequence in cameras else sequence
-        lines.append(row(row_label, lambda method, s=sequence: method["sequences"].get(s)))
+    if report.get("sequence_runs"):
+        # One row per test run (the mean over its cameras), then one per camera (the mean over the runs).
+        for run in sorted(set(report["sequence_runs"].values())):
+            lines.append(row(run, lambda method, r=run: method.get("runs", {}).get(r)))
+        for camera in sorted(set(cameras.values())):
+            lines.append(row(f"{camera} (all runs)", lambda method, c=camera: method.get("camera_rows", {}).get(c)))
+    else:
+        for sequence in sequences:
+            row_label = f"{sequence} ({cameras[sequence]})" if sequence in cameras else sequence
+            lines.append(row(row_label, lambda method, s=sequence: method["sequences"].get(s)))
     lines.append(row("**∅ total**", lambda method: method.get("mean_of_rows"), report.get("improvement_percent")))
     lines.append(row("pooled (all test frames)", lambda method: method["overall"]))
     lines += ["", "∅ total: the mean of the rows' medians, and the mean of the rows' improvements of ViPR (paper) "
@@ -297,6 +318,15 @@ def build_report(folders: list[str | Path], out: str | Path, *, dataset: dict | 
     if len(set(cameras.values())) > 1:
         # A multi-camera rig's test streams are the paper's rows per camera (Industry: cam #0, #1, …).
         report["cameras"] = cameras
+    runs_of = {name: values[5] for name, values in sequences.items() if values[5]}
+    if len(set(runs_of.values())) > 1:
+        # Several test runs (industry1: one per challenge, Table 1's Scenario #1 rows): a row per
+        # run, the mean of its cameras' medians, and a row per camera, its mean over the runs.
+        report["sequence_runs"] = runs_of
+        for method in methods.values():
+            method["runs"] = grouped_rows(method["sequences"], runs_of)
+            if "cameras" in report:
+                method["camera_rows"] = grouped_rows(method["sequences"], cameras)
     for run in runs:
         if run.method in methods and str(run.folder) == methods[run.method]["folder"]:
             methods[run.method] = with_recall(methods[run.method], run, truth, thresholds)

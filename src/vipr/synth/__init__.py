@@ -77,7 +77,7 @@ def synth(
     at the end, so a failed run leaves nothing behind.
 
     Args:
-        preset: one of ``quickstart``, ``industry2``, ``industry3``, ``sevenscenes``
+        preset: one of ``quickstart``, ``industry1``, ``industry2``, ``industry3``, ``sevenscenes``
             (see :mod:`vipr.synth.presets`).
         out: output folder; must not exist or be empty unless ``overwrite``.
         seed: scene, trajectories and noise are a deterministic function of it (the same seed

@@ -70,12 +70,26 @@ def plan_runs(preset: Preset, region: Region, seed: int) -> list[PlannedRun]:
     cameras = len(preset.rig.yaw_offsets_deg)
     for run in preset.runs:
         min_duration = 0.0 if run.frames is None else (run.frames - 1) / run.motion.frame_rate_hz
-        trajectory = make_trajectory(run.trajectory, region, run.motion, preset.rig.height_m,
+        trajectory = make_trajectory(run.trajectory, run_region(region, run.area), run.motion, run_height(preset, run),
                                      seed=f"{seed}/{run.name}", min_duration_s=min_duration)
         frames = run.frames if run.frames is not None else trajectory.frames_to_end()
         planned.append(PlannedRun(run, trajectory, frames, tuple(range(number, number + cameras))))
         number += cameras
     return planned
+
+
+def run_region(region: Region, area: tuple[float, float, float, float]) -> Region:
+    """The part ``area`` (fractions ``x0, y0, x1, y1`` of width and depth) of the free ``region``."""
+    if tuple(area) == (0.0, 0.0, 1.0, 1.0):
+        return region  # exactly the same floats: the other presets' bytes do not change
+    x0, y0, x1, y1 = area
+    return Region(region.x0 + x0 * region.width, region.y0 + y0 * region.depth, region.x0 + x1 * region.width,
+                  region.y0 + y1 * region.depth, region.z0, region.z1)
+
+
+def run_height(preset: Preset, run: Run) -> float:
+    """The cameras' height on ``run``: its own, else the rig's."""
+    return preset.rig.height_m if run.height_m is None else run.height_m
 
 
 def _noise_generator(seed: int, sequence: int, frame: int) -> torch.Generator:
@@ -190,7 +204,7 @@ def _sequences_json(renderer: _Renderer) -> dict:
                 "frames": plan.frames,
                 "frame_rate_hz": plan.run.motion.frame_rate_hz,
                 "path_length_m": round(plan.trajectory.length_m, 3),
-                "rig_height_m": rig.height_m,
+                "rig_height_m": run_height(renderer.preset, plan.run),
                 "effects": plan.run.effects.to_json(),
             }
     return sequences

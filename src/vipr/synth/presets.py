@@ -5,6 +5,10 @@ quickstart one warehouse hall 20 × 14 m, one 90° camera at 1.7 m, 160 × 120, 
            zig-zag and orthogonal-grid training runs with the camera scanning ±90°, a diagonal
            test run looking ahead under other light (paper §4.1 Scenario #1/#2 patterns); small
            enough that APR, RPR and PE train on a laptop CPU in minutes.
+industry1  paper §4.1 Scenario #1: eight 60° cameras covering 360° at 1.7 m on an apparatus at a
+           constant 0.3 m/s, horizontal and vertical zig-zag training, one test run per
+           challenge (scale transition, cross, large scale, small scale, generalize open,
+           generalize racks, motion artifacts on a forklift at 2.26 m, volatility).
 industry2  paper §4.1 Scenario #2: three wide (110°) cameras at 1.7 m on an apparatus,
            horizontal zig-zag training, diagonal test, 0-0.3 m/s (SD 0.05) with stops.
 industry3  paper §4.1 Scenario #3: a forklift at 2.26 m with four wide cameras covering 360°,
@@ -44,6 +48,11 @@ class Run:
         frames: frames per camera; None records the whole pattern once (patterns that have
             an end; forklift and hand-held routes need a number).
         effects: lighting, blur, noise and volatile objects of this run's sequences.
+        area: the part of the scene's free region the run drives in, as fractions
+            ``(x0, y0, x1, y1)`` of the region's width and depth (the whole region by default):
+            industry1's test runs probe the region's parts (near the racks, the open side).
+        height_m: the cameras' height on this run; None: the rig's (industry1's forklift run is
+            at 2.26 m, its apparatus at 1.7 m).
     """
 
     name: str
@@ -52,6 +61,8 @@ class Run:
     motion: Motion
     frames: int | None = None
     effects: Effects = Effects()
+    area: tuple[float, float, float, float] = (0.0, 0.0, 1.0, 1.0)
+    height_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -104,6 +115,11 @@ class Preset:
                 found.append(f"run {run.name!r}: a {run.trajectory} route has no end; set frames")
             if run.frames is not None and run.frames < 2:
                 found.append(f"run {run.name!r}: frames={run.frames!r} must be at least 2")
+            x0, y0, x1, y1 = run.area
+            if not (0.0 <= x0 < x1 <= 1.0 and 0.0 <= y0 < y1 <= 1.0):
+                found.append(f"run {run.name!r}: area={run.area!r} must be fractions x0 < x1, y0 < y1 in [0, 1]")
+            if run.height_m is not None and not 0.2 <= run.height_m <= 5.0:
+                found.append(f"run {run.name!r}: height_m={run.height_m!r} must be within 0.2-5 m")
         return found
 
 
@@ -189,6 +205,37 @@ _HANDHELD = Motion(
 _SENSOR = Effects(noise_sigma=1.0)
 _TEST_LIGHT = Effects(gain=0.88, colour_temperature=0.35, gradient=0.25, gradient_angle_deg=20.0, noise_sigma=1.5)
 
+# Scenario #1: the apparatus at a constant 0.3 m/s (no stops, no speed variation); eight cameras
+# cover 360°, so the body hardly turns about its heading. At 2 Hz frames are 15 cm apart.
+_APPARATUS_CONSTANT = dataclasses.replace(_APPARATUS, frame_rate_hz=2.0, yaw_wobble_deg=5.0, lane_spacing_m=2.6)
+# Its "motion artifacts" run: a forklift at 2.26 m with faster rotations than the apparatus.
+_FORKLIFT_ROTATIONS = dataclasses.replace(_FORKLIFT, frame_rate_hz=4.0, speed_m_s=0.6, speed_variation_m_s=0.15,
+                                          max_speed_m_s=0.9, max_turn_rate_deg_s=90.0, yaw_wobble_deg=15.0,
+                                          wobble_period_s=6.0)
+_BLUR = dataclasses.replace(_SENSOR, exposure_s=0.03, blur_samples=4)
+# Scenario #1's test runs (paper §4.1), one per challenge, each a run of its own so that the report
+# has a row each. Areas are fractions of the free region: x0 is its side towards the rack block
+# (structures within a few metres: small scale), x1 its side towards the open east area (far
+# walls: large scale).
+_INDUSTRY1_TESTS = (
+    # From beside the racks across to the open side and back: the scale changes along the run.
+    Run("test-scale-transition", "test", "diagonal", _APPARATUS_CONSTANT, frames=150, effects=_SENSOR,
+        area=(0.0, 0.3, 1.0, 0.7)),
+    Run("test-cross", "test", "cross", _APPARATUS_CONSTANT, frames=150, effects=_SENSOR),
+    Run("test-large-scale", "test", "diagonal", _APPARATUS_CONSTANT, frames=150, effects=_SENSOR,
+        area=(0.55, 0.0, 1.0, 1.0)),
+    Run("test-small-scale", "test", "zigzag-vertical", _APPARATUS_CONSTANT, frames=150, effects=_SENSOR,
+        area=(0.0, 0.0, 0.3, 1.0)),
+    # Grid lines half a lane spacing off the training zig-zags: places the training never drove.
+    Run("test-generalize-open", "test", "grid", _APPARATUS_CONSTANT, frames=150, effects=_SENSOR,
+        area=(0.5, 0.0, 1.0, 1.0)),
+    Run("test-generalize-racks", "test", "grid", _APPARATUS_CONSTANT, frames=150, effects=_SENSOR,
+        area=(0.0, 0.0, 0.5, 1.0)),
+    Run("test-motion-artifacts", "test", "forklift", _FORKLIFT_ROTATIONS, frames=150, effects=_BLUR, height_m=2.26),
+    Run("test-volatility", "test", "diagonal", _APPARATUS_CONSTANT, frames=150,
+        effects=dataclasses.replace(_SENSOR, volatile=True)),
+)
+
 PRESETS: dict[str, Preset] = {
     "quickstart": Preset(
         name="quickstart",
@@ -203,6 +250,21 @@ PRESETS: dict[str, Preset] = {
         ),
         width=160,
         height=120,
+    ),
+    "industry1": Preset(
+        name="industry1",
+        scene=SceneSpec(layout="warehouse", name="industry1", width_m=32.0, depth_m=22.0, height_m=9.0,
+                        volatile_objects=10),
+        # Eight 60° cameras every 45°: 360° with 15° of overlap between neighbours.
+        rig=Rig(height_m=1.7, yaw_offsets_deg=tuple(float(45 * index) for index in range(8)), horizontal_fov_deg=60.0,
+                mount_radius_m=0.15),
+        runs=(
+            Run("train-zigzag-horizontal", "train", "zigzag-horizontal", _APPARATUS_CONSTANT, effects=_SENSOR),
+            Run("train-zigzag-vertical", "train", "zigzag-vertical", _APPARATUS_CONSTANT, effects=_SENSOR),
+            *_INDUSTRY1_TESTS,
+        ),
+        width=128,
+        height=96,
     ),
     "industry2": Preset(
         name="industry2",

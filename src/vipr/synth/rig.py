@@ -41,8 +41,8 @@ class Rig:
     mount_radius_m: float = 0.1
 
     def __post_init__(self) -> None:
-        if not 1 <= len(self.yaw_offsets_deg) <= 4:
-            raise ValueError(f"a rig has 1 to 4 cameras, got {len(self.yaw_offsets_deg)}")
+        if not 1 <= len(self.yaw_offsets_deg) <= 8:  # industry1: eight cameras (paper §4.1)
+            raise ValueError(f"a rig has 1 to 8 cameras, got {len(self.yaw_offsets_deg)}")
         if not 10.0 <= self.horizontal_fov_deg <= 150.0:
             raise ValueError(f"horizontal_fov_deg must be within 10-150 for a pinhole camera, got {self.horizontal_fov_deg}")
 
