@@ -230,6 +230,14 @@ def seed_summary(runs: dict[int, dict]) -> dict:
         rows = [report["methods"][name]["mean_of_rows"] for report in runs.values() if name in report["methods"]]
         summary["methods"][name] = {key: spread([row[key] for row in rows])
                                     for key in ("position_median_m", "orientation_median_deg")}
+    # Several test runs (industry1): each run's row, the mean of its cameras' medians, over the seeds.
+    for name in methods:
+        per_run = [report["methods"][name].get("runs") for report in runs.values() if name in report["methods"]]
+        if per_run and all(per_run):
+            summary.setdefault("runs", {})[name] = {
+                run: {key: spread([rows[run][key] for rows in per_run if run in rows])
+                      for key in ("position_median_m", "orientation_median_deg")}
+                for run in per_run[0]}
     for column in COLUMNS:
         values = [gains(report)[column] for report in runs.values()]
         values = [value for value in values if value is not None]
@@ -255,6 +263,22 @@ def summary_text(summaries: dict[str, dict]) -> str:
                          f"{values['position_median_m']['mean']:.2f} ± {values['position_median_m']['sd']:.2f} / "
                          f"{values['orientation_median_deg']['mean']:.1f} ± {values['orientation_median_deg']['sd']:.1f}")
         lines.append(f"| {preset} | {len(summary['seeds'])} | " + " | ".join(cells) + " |")
+    for preset, summary in summaries.items():
+        if not summary.get("runs"):
+            continue
+        names = list(summary["runs"])
+        lines += ["", f"{preset}: a row per test run (the mean of its cameras' median position m / orientation °), "
+                      "mean ± sd over seeds:", "",
+                  "| test run | " + " | ".join(label(name) for name in names) + " |", "|" + " --- |" * (len(names) + 1)]
+        for run in summary["runs"][names[0]]:
+            cells = []
+            for name in names:
+                values = summary["runs"][name].get(run)
+                cells.append("–" if values is None else
+                             f"{values['position_median_m']['mean']:.2f} ± {values['position_median_m']['sd']:.2f} / "
+                             f"{values['orientation_median_deg']['mean']:.1f} ± "
+                             f"{values['orientation_median_deg']['sd']:.1f}")
+            lines.append(f"| {run} | " + " | ".join(cells) + " |")
     titles = COLUMNS
     lines += ["", "Total improvement (mean of the rows' improvements of the median position error; mean ± sd over "
                   "seeds; seeds with a gain; per seed):", "",
