@@ -226,7 +226,8 @@ _INDUSTRY1_TESTS = (
         area=(0.55, 0.0, 1.0, 1.0)),
     Run("test-small-scale", "test", "zigzag-vertical", _APPARATUS_CONSTANT, frames=150, effects=_SENSOR,
         area=(0.0, 0.0, 0.3, 1.0)),
-    # Grid lines half a lane spacing off the training zig-zags: places the training never drove.
+    # Grid lines between the training zig-zags' lanes (half a spacing off the lanes along x): of
+    # all test runs these keep farthest from the training paths.
     Run("test-generalize-open", "test", "grid", _APPARATUS_CONSTANT, frames=150, effects=_SENSOR,
         area=(0.5, 0.0, 1.0, 1.0)),
     Run("test-generalize-racks", "test", "grid", _APPARATUS_CONSTANT, frames=150, effects=_SENSOR,
