@@ -201,16 +201,19 @@ COLUMNS = {"vipr_paper_vs_apr": "ViPR (paper) vs APR-only", "online_vs_apr": "on
 
 
 def gains(report: dict) -> dict[str, float | None]:
-    """The three improvement columns of one run, in %, as Table 1's total: the mean over test
-    sequences of each row's improvement of the median position error over the reference."""
+    """The improvement columns of one run, in %, as Table 1's total: the mean over the table's rows
+    (test sequences, or test runs) of each row's improvement of the median position error over the
+    reference."""
+    from vipr.runs.report import table_rows
+
     methods = report["methods"]
 
     def mean_gain(reference: str, method: str) -> float | None:
         if reference not in methods or method not in methods:
             return None
-        rows = methods[reference]["sequences"]
+        rows = table_rows(methods[reference])
         values = [100.0 * (rows[name]["position_median_m"] - row["position_median_m"]) / rows[name]["position_median_m"]
-                  for name, row in methods[method]["sequences"].items()
+                  for name, row in table_rows(methods[method]).items()
                   if name in rows and rows[name]["position_median_m"] > 0]
         return sum(values) / len(values) if values else None
 

@@ -396,6 +396,7 @@ def test_industry1_has_eight_cameras_and_a_test_run_per_challenge(tmp_path):
     training, one named test run per challenge, the motion-artifacts run on a forklift at 2.26 m;
     each test run is a row of the report (its cameras' sequences carry the run's name)."""
     from vipr.runs.artifacts import ground_truth_streams
+    from vipr.runs.report import build_report
 
     preset = PRESETS["industry1"]
     assert len(preset.rig.cameras) == 8 and preset.rig.horizontal_fov_deg == 60.0
@@ -417,3 +418,24 @@ def test_industry1_has_eight_cameras_and_a_test_run_per_challenge(tmp_path):
     region = build_scene(preset.scene, 0).region
     small = [values[0][:, 0] for values in streams.values() if values[5] == "test-small-scale"]
     assert max(float(x.max()) for x in small) <= region.x0 + 0.3 * region.width + 0.3
+
+    # The report: a row per test run (the mean over its eight cameras) and a row per camera.
+    for method, offset in (("apr", 0.4), ("vipr_paper", 0.3)):
+        folder = tmp_path / method
+        (folder / "predictions").mkdir(parents=True)
+        lines = ["sequence,frame,x,y,z,qw,qx,qy,qz"]
+        for name, (positions, quaternions, *_) in streams.items():
+            for frame in range(len(positions)):
+                x, y, z = (positions[frame] + torch.tensor([offset, 0.0, 0.0], dtype=positions.dtype)).tolist()
+                lines.append(f"{name},{frame}," + ",".join(f"{v:.6f}" for v in (x, y, z, *quaternions[frame].tolist())))
+        (folder / "predictions" / "test.csv").write_text("\n".join(lines) + "\n")
+        rows = {name: {"position_median_m": offset, "orientation_median_deg": 0.0} for name in streams}
+        (folder / "metrics.json").write_text(json.dumps({
+            "method": method, "split": "test", "position_median_m": offset, "orientation_median_deg": 0.0,
+            "sequences": rows, "dataset": {"root": str(root), "format": "7scenes", "scenes": None}}))
+    report = build_report([tmp_path / "apr", tmp_path / "vipr_paper"], tmp_path / "report", name="industry1")
+    assert set(report["methods"]["apr"]["runs"]) == runs
+    assert set(report["methods"]["apr"]["camera_rows"]) == set(preset.rig.cameras)
+    assert report["improvement_percent"] == pytest.approx(25.0)
+    table = (tmp_path / "report" / "report.md").read_text()
+    assert "| test-cross | 0.40 / 0.0 | 0.30 / 0.0 | +25.0 % |" in table and "| cam7 (all runs) |" in table

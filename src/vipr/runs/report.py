@@ -90,12 +90,20 @@ def gain(apr: dict | None, vipr: dict | None) -> float | None:
     return 100.0 * (apr["position_median_m"] - vipr["position_median_m"]) / apr["position_median_m"]
 
 
+def table_rows(method: dict) -> dict:
+    """The rows of Table 1 a method's entry has: its test runs' (where the dataset has several, as
+    industry1), else its test sequences'."""
+    return method["runs"] if method.get("runs") else method["sequences"]
+
+
 def improvement(methods: dict, name: str = PAPER) -> float | None:
-    """The paper's total improvement (Table 1): the mean over test sequences of each row's
-    improvement of ``name`` (the paper's PE) over APR-only, in % (7-Scenes: 22.29 % / 7 rows = 3.18 %)."""
+    """The paper's total improvement (Table 1): the mean over the table's rows (test sequences, or
+    test runs) of each row's improvement of ``name`` (the paper's PE) over APR-only, in %
+    (7-Scenes: 22.29 % / 7 rows = 3.18 %)."""
     if "apr" not in methods or name not in methods:
         return None
-    gains = [gain(methods["apr"]["sequences"].get(row_name), row) for row_name, row in methods[name]["sequences"].items()]
+    reference = table_rows(methods["apr"])
+    gains = [gain(reference.get(row_name), row) for row_name, row in table_rows(methods[name]).items()]
     gains = [value for value in gains if value is not None]
     return statistics.fmean(gains) if gains else pooled_improvement(methods, name)
 
@@ -187,7 +195,8 @@ def markdown(report: dict) -> str:
             lines.append(row(row_label, lambda method, s=sequence: method["sequences"].get(s)))
     lines.append(row("**∅ total**", lambda method: method.get("mean_of_rows"), report.get("improvement_percent")))
     lines.append(row("pooled (all test frames)", lambda method: method["overall"]))
-    lines += ["", "∅ total: the mean of the rows' medians, and the mean of the rows' improvements of ViPR (paper) "
+    rows = "test runs'" if report.get("sequence_runs") else "rows'"
+    lines += ["", f"∅ total: the mean of the {rows} medians, and the mean of the {rows} improvements of ViPR (paper) "
                   "over APR-only (as the paper's Table 1); pooled: the median over all test frames. [+n]: the "
                   "method's look-ahead, frames after frame t (see Methods)."]
     gains = {name: methods[name].get("improvement_percent") for name in names if name != "apr"}
@@ -327,6 +336,8 @@ def build_report(folders: list[str | Path], out: str | Path, *, dataset: dict | 
             method["runs"] = grouped_rows(method["sequences"], runs_of)
             if "cameras" in report:
                 method["camera_rows"] = grouped_rows(method["sequences"], cameras)
+        add_improvements(methods)  # over the run rows, as the table shows them
+        report["improvement_percent"] = improvement(methods)
     for run in runs:
         if run.method in methods and str(run.folder) == methods[run.method]["folder"]:
             methods[run.method] = with_recall(methods[run.method], run, truth, thresholds)
