@@ -328,7 +328,7 @@ def build_report(folders: list[str | Path], out: str | Path, *, dataset: dict | 
         # A multi-camera rig's test streams are the paper's rows per camera (Industry: cam #0, #1, …).
         report["cameras"] = cameras
     runs_of = {name: values[5] for name, values in sequences.items() if values[5]}
-    if len(set(runs_of.values())) > 1:
+    if 1 < len(set(runs_of.values())) < len(runs_of):  # several runs, of a rig of several cameras
         # Several test runs (industry1: one per challenge, Table 1's Scenario #1 rows): a row per
         # run, the mean of its cameras' medians, and a row per camera, its mean over the runs.
         report["sequence_runs"] = runs_of
