@@ -37,6 +37,10 @@ NOT_FUZZED = ("trainer.default_root_dir", "trainer.logger", "trainer.callbacks",
               "trainer.profiler", "trainer.strategy", "trainer.accelerator", "trainer.devices", "trainer.num_nodes",
               "trainer.precision", "model.class_path", "data.class_path", "dataset.cache_dir", "config")
 TOOL_NAMES = ("synth", "fetch", "report", "fuse", "export", "predict", "pipeline", "sweep")
+# A valid value's fast_dev_run on small frames and batches: the paper-sized configs (224² crops of
+# 256-pixel frames, batches of 32) would take a minute each on a CPU. Given before the case's own
+# option, so that a case of one of these keys still tries its value.
+SMALL = ("--dataset.short_side", "48", "--dataset.crop", "null", "--data.batch_size", "2")
 
 
 @dataclass(frozen=True)
@@ -144,7 +148,7 @@ def arguments(case: Case, folder: Path, dataset_root: Path) -> list[str]:
     return ["fit", "--config", case.target, "--dataset.root", str(dataset_root),
             "--dataset.cache_dir", str(folder / "cache"), "--dataset.num_workers", "0",
             "--trainer.fast_dev_run", "true", "--trainer.logger", "false", "--trainer.enable_progress_bar", "false",
-            "--trainer.default_root_dir", str(folder / "run"), *checkpoints, f"--{case.key}", value]
+            "--trainer.default_root_dir", str(folder / "run"), *checkpoints, *SMALL, f"--{case.key}", value]
 
 
 def run_case(case: Case, folder: Path, dataset_root: Path) -> tuple[int, str]:

@@ -209,7 +209,7 @@ _TEST_LIGHT = Effects(gain=0.88, colour_temperature=0.35, gradient=0.25, gradien
 # cover 360°, so the body hardly turns about its heading. At 2 Hz frames are 15 cm apart.
 _APPARATUS_CONSTANT = dataclasses.replace(_APPARATUS, frame_rate_hz=2.0, yaw_wobble_deg=5.0, lane_spacing_m=2.6)
 # Its "motion artifacts" run: a forklift at 2.26 m with faster rotations than the apparatus.
-_FORKLIFT_ROTATIONS = dataclasses.replace(_FORKLIFT, frame_rate_hz=4.0, speed_m_s=0.6, speed_variation_m_s=0.15,
+_FORKLIFT_ROTATIONS = dataclasses.replace(_FORKLIFT, frame_rate_hz=5.0, speed_m_s=0.6, speed_variation_m_s=0.15,
                                           max_speed_m_s=0.9, max_turn_rate_deg_s=90.0, yaw_wobble_deg=15.0,
                                           wobble_period_s=6.0)
 _BLUR = dataclasses.replace(_SENSOR, exposure_s=0.03, blur_samples=4)
