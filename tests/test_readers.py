@@ -339,9 +339,13 @@ def test_registry_dispatches_every_format(tmp_path):
     (tum / "groundtruth.txt").write_text("\n".join(tum_lines) + "\n")
     for index in range(len(poses)):
         write_image(tum / "rgb" / f"{index / 30:.6f}.png")
+    from vipr.data.rosbag_export import write_bag_dataset
+
+    seven = read_sequences(tmp_path / "seven", "7scenes", "train")
+    write_bag_dataset(seven, read_sequences(tmp_path / "seven", "7scenes", "test"), tmp_path / "bags")
     roots = {"7scenes": tmp_path / "seven", "cambridge": tmp_path / "cambridge", "csv": tmp_path / "csv",
-             "tum": tmp_path / "tum"}
-    assert FORMATS == ("7scenes", "cambridge", "csv", "tum")
+             "tum": tmp_path / "tum", "rosbag": tmp_path / "bags"}
+    assert FORMATS == ("7scenes", "cambridge", "csv", "tum", "rosbag")
 
     for format in FORMATS:
         (sequence,) = read_sequences(str(roots[format]), format, "train")
@@ -349,7 +353,7 @@ def test_registry_dispatches_every_format(tmp_path):
 
 
 def test_registry_rejects_unknown_format_and_split(tmp_path):
-    data_error(lambda: read_sequences(tmp_path, "kitti", "train"), "'kitti'", "7scenes, cambridge, csv, tum")
+    data_error(lambda: read_sequences(tmp_path, "kitti", "train"), "'kitti'", "7scenes, cambridge, csv, tum, rosbag")
     data_error(lambda: read_sequences(tmp_path, "7scenes", "val"), "'val'", "train, test")
 
 
@@ -362,7 +366,11 @@ def test_missing_root(tmp_path, format):
     data_error(lambda: read_sequences(missing, format, "train"), str(missing), "does not exist")
 
 
-@pytest.mark.parametrize("format", FORMATS)
+# A bag dataset names its bags in rosbag.yaml rather than finding scene folders (tests/test_rosbag.py).
+FOLDER_FORMATS = [format for format in FORMATS if format != "rosbag"]
+
+
+@pytest.mark.parametrize("format", FOLDER_FORMATS)
 def test_missing_scene(tmp_path, format):
     poses = known_poses(4)
     write_seven_scenes(tmp_path, {"seq-01": poses}, ["seq-01"], ["seq-01"])
@@ -372,7 +380,7 @@ def test_missing_scene(tmp_path, format):
     )
 
 
-@pytest.mark.parametrize("format", FORMATS)
+@pytest.mark.parametrize("format", FOLDER_FORMATS)
 def test_root_without_any_scene(tmp_path, format):
     (tmp_path / "empty").mkdir()
     data_error(lambda: read_sequences(tmp_path, format, "train"), str(tmp_path), "no scenes found")

@@ -17,13 +17,14 @@ from vipr.data.layout import Split, check_split
 from vipr.data.cambridge import read_cambridge
 from vipr.data.industry_csv import read_industry_csv
 from vipr.data.records import Sequence
+from vipr.data.rosbag import read_rosbag
 from vipr.data.sevenscenes import read_seven_scenes
 from vipr.data.tum import read_tum
 from vipr.core.errors import DataError
 
 __all__ = ["read_sequences", "FORMATS", "Format"]
 
-Format = Literal["7scenes", "cambridge", "csv", "tum"]
+Format = Literal["7scenes", "cambridge", "csv", "tum", "rosbag"]
 
 # Each reader takes (root, split, scenes) and returns one Sequence per camera stream.
 _READERS: dict[str, Callable[[Path, Split, list[str] | None], list[Sequence]]] = {
@@ -31,6 +32,7 @@ _READERS: dict[str, Callable[[Path, Split, list[str] | None], list[Sequence]]] =
     "cambridge": read_cambridge,
     "csv": read_industry_csv,
     "tum": read_tum,
+    "rosbag": read_rosbag,
 }
 FORMATS: tuple[str, ...] = tuple(_READERS)
 
@@ -42,8 +44,8 @@ def read_sequences(
 
     Args:
         root: the dataset folder.
-        format: ``"7scenes"`` (also the synthetic data), ``"cambridge"``, ``"csv"`` or
-            ``"tum"``.
+        format: ``"7scenes"`` (also the synthetic data), ``"cambridge"``, ``"csv"``, ``"tum"`` or
+            ``"rosbag"`` (ROS 1/2 bags described by ``ROOT/rosbag.yaml``).
         split: ``"train"`` or ``"test"``.
         scenes: scene folders under ``root`` to read (7-Scenes scenes, Cambridge landmarks, CSV
             or TUM dataset folders); None reads all (or ``root`` itself where it is one scene).

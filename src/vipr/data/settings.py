@@ -31,7 +31,8 @@ class DatasetSettings:
 
     Attributes:
         root: dataset folder.
-        format: ``7scenes`` (also the synthetic data), ``cambridge``, ``csv`` or ``tum``.
+        format: ``7scenes`` (also the synthetic data), ``cambridge``, ``csv``, ``tum`` or
+            ``rosbag`` (:mod:`vipr.data.rosbag`).
         scenes: scenes (sub-folders) to use; None for all.
         short_side: images are resized so that their shorter side has this length (pixels);
             None keeps the stored size.

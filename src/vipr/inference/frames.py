@@ -1,4 +1,4 @@
-"""Frames of one camera stream for online inference: an image folder or a video file.
+"""Frames of one camera stream for online inference: an image folder, a video file or a ROS bag's image topic.
 
 Training decodes each image with :func:`vipr.core.images.load_rgb` (``cv2.imdecode`` to BGR,
 ``cv2.resize`` with the area filter to the configured shorter side, BGR → RGB). Online, a frame
@@ -28,12 +28,18 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 @dataclass(frozen=True)
 class Frame:
     """One decoded frame: ``bgr (H, W, 3)`` uint8 as OpenCV decodes it, its index in the stream,
-    a timestamp in seconds and a name (the file name, or ``frame-N`` for a video)."""
+    a timestamp in seconds and a name (the file name, ``frame-N`` for a video, the stamp for a bag);
+    ``stamp_ns``: a bag image's header stamp, exact (a float of seconds is not, at epoch times)."""
 
     index: int
     timestamp: float
     name: str
     bgr: np.ndarray
+    stamp_ns: int | None = None
+
+    def stamp(self) -> int:
+        """The frame's time in integer nanoseconds: the bag's stamp, else the timestamp's."""
+        return self.stamp_ns if self.stamp_ns is not None else int(round(self.timestamp * 1e9))
 
 
 def folder_images(folder: str | Path, pattern: str | None = None) -> list[Path]:
@@ -105,3 +111,29 @@ def video_frames(path: str | Path) -> Iterator[Frame]:
             index += 1
     finally:
         capture.release()
+
+
+def bag_frames(path: str | Path, topic: str) -> Iterator[Frame]:
+    """Frames of an image topic of a ROS bag (sensor_msgs/Image or CompressedImage), streamed one
+    message at a time; timestamps are the header stamps in seconds, names the stamps in nanoseconds
+    (what :class:`~vipr.inference.bag_output.BagPoseWriter` stamps each pose with).
+
+    Raises:
+        ConfigError: no such bag.
+        DataError: not a readable bag, no such topic (the bag's topics listed), an encoding vipr cannot read.
+    """
+    from vipr.core.ros_messages import IMAGE_TYPES, stamp_ns
+    from vipr.data.rosbag import image_bgr, open_bag, topic_connections
+
+    path = Path(path).expanduser()
+    if not path.exists():
+        raise ConfigError(f"--bag {path}: no such bag file or folder")
+    reader = open_bag(path)
+    try:
+        connections = topic_connections(reader, path, topic, IMAGE_TYPES, "--image_topic")
+        for index, (connection, _, data) in enumerate(reader.messages(connections=connections)):
+            message = reader.deserialize(data, connection.msgtype)
+            stamp = stamp_ns(message.header)
+            yield Frame(index, stamp / 1e9, str(stamp), image_bgr(message, path, topic), stamp)
+    finally:
+        reader.close()

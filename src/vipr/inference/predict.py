@@ -1,7 +1,8 @@
-"""Streaming ViPR on an image folder or a video, poses written as TUM and/or CSV (``vipr predict``).
+"""Streaming ViPR on an image folder, a video or a ROS bag, poses written as TUM, CSV and/or a ROS 2 bag (``vipr predict``).
 
     vipr predict --pe_checkpoint runs/quickstart/pe/checkpoints/last.ckpt --images DIR --out poses.tum
     vipr predict --pe_checkpoint … --video drive.avi --out poses.tum --out poses.csv
+    vipr predict --pe_checkpoint … --bag run.mcap --image_topic /cam0/image_raw --out poses.mcap
 
 (``vipr predict --config …`` predicts a dataset split with LightningCLI instead.)
 
@@ -9,7 +10,9 @@ Outputs, chosen by suffix (several ``--out`` allowed):
 
 * ``.tum`` / ``.txt``: TUM trajectory lines ``timestamp x y z qx qy qz qw`` (TUM's x, y, z, w
   quaternion order, converted at this border, docs/design.md §2);
-* ``.csv``: ``sequence,frame,x,y,z,qw,qx,qy,qz`` (docs/design.md §5's predictions format).
+* ``.csv``: ``sequence,frame,x,y,z,qw,qx,qy,qz`` (docs/design.md §5's predictions format);
+* ``.mcap``: a ROS 2 bag with /vipr/pose (PoseWithCovarianceStamped), /vipr/path and /tf, each
+  stamped with its image's stamp (:mod:`vipr.inference.bag_output`).
 
 With the online PE, which gives each pose a covariance, ``<first --out's stem>_covariance.csv``
 beside the first output holds it: ``sequence,frame`` and the upper triangles of the position's
@@ -24,6 +27,7 @@ context of K > 3 frames adds K // 2 frames of latency and K // 2 uncovered frame
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 from collections.abc import Callable, Iterable
@@ -31,13 +35,13 @@ from pathlib import Path
 
 import torch
 
-from vipr.core.errors import ConfigError
+from vipr.core.errors import ConfigError, DataError
 from vipr.core.files import is_disk_full, no_space
-from vipr.inference.frames import Frame, folder_frames, folder_images, video_frames
+from vipr.inference.frames import Frame, bag_frames, folder_frames, folder_images, video_frames
 from vipr.inference.online import open_stream
 from vipr.inference.streaming import StreamingPose, StreamingViPR, streaming_threads
 
-FORMATS = {".tum": "tum", ".txt": "tum", ".csv": "csv"}
+FORMATS = {".tum": "tum", ".txt": "tum", ".csv": "csv", ".mcap": "mcap"}
 
 
 def output_format(path: str | Path) -> str:
@@ -63,7 +67,7 @@ def stream_poses(vipr: StreamingViPR, frames: Iterable[Frame],
     results = []
     for pushed, frame in enumerate(tqdm(frames, desc="vipr predict", unit="frame", disable=not progress,
                                         file=sys.stderr)):
-        history[pushed] = Frame(frame.index, frame.timestamp, frame.name, bgr=None)
+        history[pushed] = Frame(frame.index, frame.timestamp, frame.name, bgr=None, stamp_ns=frame.stamp_ns)
         pose = vipr.push(frame.bgr)
         if pose is not None:
             result = (history.pop(pose.frame), pose)
@@ -121,13 +125,21 @@ class PoseWriters:
         self.files = []
         for path, kind in outputs:
             path = Path(path).expanduser()
+            if kind == "mcap":
+                from vipr.inference.bag_output import BagPoseWriter
+
+                self.files.append((BagPoseWriter(path), kind, path))
+                continue
             handle = open(path, "w")
             self.files.append((handle, kind, path))
             self._write(len(self.files) - 1, {"tum": TUM_HEADER, "csv": CSV_HEADER,
                                               "covariance": covariance_header()}[kind])
 
     def __call__(self, frame: Frame, pose: StreamingPose) -> None:
-        for index, (_, kind, _) in enumerate(self.files):
+        for index, (handle, kind, _) in enumerate(self.files):
+            if kind == "mcap":
+                handle(frame.stamp(), pose)
+                continue
             if kind == "tum":
                 line = tum_line(frame, pose)
             elif kind == "csv":
@@ -167,21 +179,32 @@ def _discard(handle):
 
 
 def predict(*, images: str | None, video: str | None, pe_checkpoint: str, apr_checkpoint: str | None = None,
+            bag: str | None = None, image_topic: str | None = None,
             rpr_checkpoint: str | None = None, flow_weights: str | None = None, outputs: list[str],
             pattern: str | None = None, fps: float | None = None, sequence: str | None = None, device: str = "cpu",
             on_bad_frame: str = "stop", progress: bool = True, threads: int | None = None,
             overlap: bool = True, covariance: str | None = None) -> None:
-    """Streaming ViPR over the frames of ``images`` (a folder) or ``video``, poses written to
+    """Streaming ViPR over the frames of ``images`` (a folder), ``video`` or ``image_topic`` of ``bag``, poses written to
     ``outputs`` as they come, with ``threads`` torch intra-op threads (default:
     :func:`~vipr.inference.streaming.streaming_threads`)."""
     formats = [(path, output_format(path)) for path in outputs]
-    source = Path(images or video).expanduser()
+    source = Path(images or video or bag).expanduser()
     # The inputs are checked before the checkpoints are loaded (seconds), so a typo fails at once.
     if images:
         folder_images(source, pattern)
+        frames = folder_frames(source, fps, pattern, on_bad_frame)
+    elif bag:
+        if not image_topic:
+            raise ConfigError("vipr predict --bag: give --image_topic TOPIC (a sensor_msgs/Image or CompressedImage topic)")
+        frames = bag_frames(source, image_topic)
+        first = next(frames, None)  # opens the bag and checks the topic and its encoding now
+        if first is None:
+            raise DataError(f"--bag {source}: no message on {image_topic}")
+        frames = itertools.chain([first], frames)
     elif not source.is_file():
         raise ConfigError(f"--video {source}: no such file")
-    frames = folder_frames(source, fps, pattern, on_bad_frame) if images else video_frames(source)
+    else:
+        frames = video_frames(source)
     if threads is not None and threads < 1:
         raise ConfigError(f"--threads {threads}: expected 1 or more")
     torch.set_num_threads(threads or streaming_threads(device, overlap))

@@ -2,7 +2,7 @@
 
 ``vipr fit|validate|test|predict --config …`` run the stages' LightningCLI
 (:mod:`vipr.orchestration.lightning_cli`); ``vipr synth``, ``fetch``, ``pipeline``, ``report``,
-``fuse``, ``export``, ``sweep``, ``cache-flow`` and the streaming ``vipr predict --images|--video``
+``fuse``, ``export``, ``sweep``, ``cache-flow`` and the streaming ``vipr predict --images|--video|--bag``
 are the tool commands (:mod:`vipr.orchestration.commands`). They are dispatched here, before
 LightningCLI, because LightningCLI subcommands must be Trainer methods and would build a model,
 data and trainer first. Every error meant for the user ends as one ``vipr: error: …`` line and exit
@@ -23,7 +23,7 @@ LIGHTNING_COMMANDS = {
     "fit": "train a stage (APR, RPR, PE or E2E) from a config",
     "validate": "run one evaluation epoch on the validation split",
     "test": "evaluate on the test split",
-    "predict": "write predictions (--config: a dataset split; --images DIR|--video FILE: streaming ViPR)",
+    "predict": "write predictions (--config: a dataset split; --images DIR|--video FILE|--bag BAG: streaming ViPR)",
 }
 
 

@@ -35,7 +35,7 @@ class Tool:
 def dataset_options(parser: ToolParser, what: str) -> None:
     parser.add_argument("--dataset.root", type=str | None, default=None,
                         help=f"dataset folder for the ground truth (default: the one {what})")
-    parser.add_argument("--dataset.format", type=str, default="7scenes", help="7scenes, cambridge, csv or tum")
+    parser.add_argument("--dataset.format", type=str, default="7scenes", help="7scenes, cambridge, csv, tum or rosbag")
     parser.add_argument("--dataset.scenes", type=list[str] | None, default=None, help="scenes (sub-folders) to read")
 
 
@@ -49,20 +49,24 @@ def declare_synth(parser: ToolParser) -> None:
     from vipr.synth.presets import PRESETS
 
     parser.add_argument("--preset", type=str, default="quickstart", help=f"one of {', '.join(PRESETS)}")
-    parser.add_argument("--out", type=str, required=True, help="output folder (7-Scenes layout)")
+    parser.add_argument("--out", type=str, required=True, help="output folder (7-Scenes layout, or bags with --format rosbag)")
     parser.add_argument("--seed", type=int, default=0, help="the same seed gives the same bytes")
     parser.add_argument("--width", type=int | None, default=None, help="image width, a multiple of 8")
     parser.add_argument("--height", type=int | None, default=None, help="image height, a multiple of 8")
     parser.add_argument("--frames", type=int | None, default=None, help="frames per sequence (default: the preset's)")
     parser.add_argument("--overwrite", action=ActionYesNo, default=False, help="replace a non-empty --out")
+    parser.add_argument("--format", type=Literal["7scenes", "rosbag"], default="7scenes",
+                        help="7scenes (image and pose files) or rosbag (ROS 2 MCAP bags and a rosbag.yaml)")
 
 
 def run_synth(options) -> None:
+    from vipr.data.rosbag_export import synth_bags
     from vipr.synth import synth
 
-    path = synth(preset=options.preset, out=options.out, seed=options.seed, width=options.width, height=options.height,
-                 frames=options.frames, overwrite=options.overwrite)
-    print(f"vipr synth: {options.preset} → {path}")
+    path = (synth_bags if options.format == "rosbag" else synth)(
+        preset=options.preset, out=options.out, seed=options.seed, width=options.width, height=options.height,
+        frames=options.frames, overwrite=options.overwrite)
+    print(f"vipr synth: {options.preset} → {path}" + (" (ROS 2 bags, rosbag.yaml)" if options.format == "rosbag" else ""))
 
 
 # -- vipr report --------------------------------------------------------------------------------
@@ -147,12 +151,17 @@ def declare_predict(parser: ToolParser) -> None:
     parser.add_argument("--images", type=str | None, default=None,
                         help="folder of frames in name order (7-Scenes *.color.png, else every .png/.jpg/… file)")
     parser.add_argument("--video", type=str | None, default=None, help="a video file OpenCV can read")
+    parser.add_argument("--bag", type=str | None, default=None,
+                        help="a ROS 1 or ROS 2 bag (.bag, .mcap, .db3 or a bag folder); with --image_topic")
+    parser.add_argument("--image_topic", type=str | None, default=None,
+                        help="with --bag: the sensor_msgs/Image or CompressedImage topic to localise")
     stage_checkpoint_options(parser)
     parser.add_argument("--flow_weights", type=str | None, default=None,
                         help="instead of the RPR run's flow weights: a path, an http(s) URL or a RAFT weight name")
     parser.add_argument("--out", action="append", required=True,
-                        help="poses.tum (TUM: timestamp x y z qx qy qz qw) or poses.csv "
-                             "(sequence,frame,x,y,z,qw,qx,qy,qz); repeat for both")
+                        help="poses.tum (TUM: timestamp x y z qx qy qz qw), poses.csv "
+                             "(sequence,frame,x,y,z,qw,qx,qy,qz) or poses.mcap (a ROS 2 bag: /vipr/pose with "
+                             "covariance, /vipr/path, /tf); repeat for several")
     parser.add_argument("--pattern", type=str | None, default=None, help="with --images: which files, e.g. '*.jpg'")
     parser.add_argument("--fps", type=float | None, default=None,
                         help="with --images: frame rate for TUM timestamps (default: the frame index in seconds, "
@@ -175,9 +184,12 @@ def declare_predict(parser: ToolParser) -> None:
 def run_predict(options) -> None:
     from vipr.inference.predict import predict
 
-    if bool(options.images) == bool(options.video):  # neither, both, or an empty path
-        raise ConfigError("vipr predict: give one of --images DIR and --video FILE (a non-empty path)")
-    predict(images=options.images, video=options.video, pe_checkpoint=options.pe_checkpoint,
+    if sum(bool(source) for source in (options.images, options.video, options.bag)) != 1:  # none, several, or ""
+        raise ConfigError("vipr predict: give one of --images DIR, --video FILE and --bag BAG (a non-empty path)")
+    if options.image_topic and not options.bag:
+        raise ConfigError("vipr predict: --image_topic goes with --bag")
+    predict(images=options.images, video=options.video, bag=options.bag, image_topic=options.image_topic,
+            pe_checkpoint=options.pe_checkpoint,
             apr_checkpoint=options.apr_checkpoint, rpr_checkpoint=options.rpr_checkpoint,
             flow_weights=options.flow_weights, outputs=options.out, pattern=options.pattern, fps=options.fps,
             sequence=options.sequence, device=options.device, on_bad_frame=options.on_bad_frame,
@@ -234,7 +246,7 @@ TOOLS: dict[str, Tool] = {
     "sweep": Tool("grid search over config values (local runs or one SLURM job array)", declare_sweep, run_sweep,
                   passes_overrides=True),
 }
-STREAMING_PREDICT = Tool("streaming ViPR on an image folder or a video: one pose per frame, 2 frames behind the "
+STREAMING_PREDICT = Tool("streaming ViPR on an image folder, a video or a ROS bag: one pose per frame, 2 frames behind the "
                          "newest", declare_predict, run_predict)
 
 

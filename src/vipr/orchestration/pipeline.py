@@ -358,9 +358,11 @@ def run(pipeline: Pipeline, redo: list[str]) -> Path:
             raise ConfigError(f"dataset.root {root}: no such folder, and no preset to generate it (the released "
                               f"datasets: vipr fetch 7scenes|cambridge --out {root})")
         say(f"generating the {pipeline.preset} data in {root}")
+        from vipr.data.rosbag_export import synth_bags
         from vipr.synth import synth
 
-        synth(preset=pipeline.preset, out=str(root), seed=pipeline.seed)
+        (synth_bags if pipeline.dataset.format == "rosbag" else synth)(preset=pipeline.preset, out=str(root),
+                                                                       seed=pipeline.seed)
     atomic_write_text(pipeline.out / "dataset.yaml", dataset_yaml(pipeline.dataset))
     stages = list(pipeline.stages)
     for index, stage in enumerate(stages, 1):

@@ -1,0 +1,294 @@
+"""ROS bags: datasets read from bags (vipr.data.rosbag), the synthetic data written as bags
+(vipr.data.rosbag_export, vipr synth --format rosbag), poses written into a bag (vipr predict --bag
+… --out poses.mcap), and the one-line errors of a bad bag.
+
+The bags are real ROS 2 MCAP files, written by vipr's MCAP writer and read by the rosbags library.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import yaml
+from helpers import data_error
+
+from vipr.core import ros_messages
+from vipr.core.mcap_writer import McapWriter, typestore
+from vipr.data import read_sequences
+from vipr.data.rosbag_export import write_bag_dataset
+from vipr.data.sevenscenes import read_seven_scenes
+
+T0 = 1_700_000_000 * 1_000_000_000
+
+
+@pytest.fixture(scope="module")
+def bag_root(synthetic_root, tmp_path_factory) -> Path:
+    """The tiny synthetic quickstart as bags (one MCAP per sequence) with its rosbag.yaml."""
+    out = tmp_path_factory.mktemp("bags") / "quickstart_bag"
+    return write_bag_dataset(read_seven_scenes(synthetic_root, "train", None),
+                             read_seven_scenes(synthetic_root, "test", None), out)
+
+
+@pytest.fixture(scope="module")
+def bag_pipeline(bag_root, tmp_path_factory):
+    """The tiny quickstart pipeline (APR, RPR, the paper's PE, the online PE, the EKF) on the bag dataset."""
+    from pipelines import write_pipeline
+    from vipr.orchestration.cli import main
+
+    folder = tmp_path_factory.mktemp("bag_pipeline")
+    config = write_pipeline(folder, bag_root, folder / "runs", stages=("apr", "rpr", "pe", "pe_online"),
+                            fusion=("fusion_ekf",))
+    values = yaml.safe_load(config.read_text())
+    values["dataset"]["format"] = "rosbag"
+    config.write_text(yaml.safe_dump(values))
+    assert main(["pipeline", "--config", str(config)]) == 0
+    return folder / "runs"
+
+
+def read_back(path: Path) -> dict[str, list]:
+    """topic → [(log time, message)] of a bag, read with rosbags."""
+    from rosbags.highlevel import AnyReader
+
+    found = {}
+    with AnyReader([path], default_typestore=typestore()) as reader:
+        for connection, time, data in reader.messages():
+            found.setdefault(connection.topic, []).append((time, reader.deserialize(data, connection.msgtype)))
+    return found
+
+
+@pytest.mark.parametrize("split", ["train", "test"])
+def test_a_bag_dataset_gives_back_the_frames_and_poses_it_was_written_from(synthetic_root, bag_root, split):
+    source = read_seven_scenes(synthetic_root, split, None)
+    bags = read_sequences(bag_root, "rosbag", split)
+    assert [sequence.name for sequence in bags] == [sequence.name for sequence in source]
+    for bag, original in zip(bags, source):
+        assert len(bag) == len(original) and bag.camera == original.camera
+        torch.testing.assert_close(bag.positions, original.positions, rtol=0, atol=1e-12)
+        torch.testing.assert_close(bag.quaternions, original.quaternions, rtol=0, atol=1e-12)
+        assert bag.intrinsics == original.intrinsics
+        for extracted, image in zip(bag.images[::9], original.images[::9]):
+            assert np.array_equal(cv2.imread(str(extracted)), cv2.imread(str(image)))
+        # The stamps are the frame rate's (3.5 Hz in the quickstart), from an epoch-sized start.
+        spacing = torch.diff(bag.timestamps)
+        assert torch.allclose(spacing, torch.full_like(spacing, 1 / 3.5), atol=1e-9)
+        assert bag.timestamps[0] >= 1.7e9
+
+
+def test_reading_again_uses_the_extracted_frames_and_reads_no_bag(bag_root, monkeypatch):
+    first = read_sequences(bag_root, "rosbag", "test")
+    import vipr.data.rosbag as rosbag
+
+    def no_bag(path):
+        raise AssertionError(f"read the bag {path} again")
+
+    monkeypatch.setattr(rosbag, "open_bag", no_bag)
+    again = read_sequences(bag_root, "rosbag", "test")
+    assert [sequence.images for sequence in again] == [sequence.images for sequence in first]
+    assert all(path.is_file() for path in again[0].images)
+
+
+def test_synth_writes_bags_that_read_as_a_dataset(tmp_path):
+    from vipr.orchestration.cli import main
+
+    out = tmp_path / "bags"
+    assert main(["synth", "--preset", "quickstart", "--format", "rosbag", "--out", str(out), "--width", "32",
+                 "--height", "24", "--frames", "6"]) == 0
+    description = yaml.safe_load((out / "rosbag.yaml").read_text())
+    assert description["splits"] == {"train": ["warehouse/seq-01.mcap", "warehouse/seq-02.mcap"],
+                                     "test": ["warehouse/seq-03.mcap"]}
+    assert sorted(path.name for path in out.iterdir()) == ["rosbag.yaml", "synth.json", "warehouse"]
+    assert not list(tmp_path.glob(".*"))  # the 7-Scenes frames it was made from are gone
+    topics = read_back(out / "warehouse" / "seq-03.mcap")
+    assert sorted(topics) == ["/cam0/camera_info", "/cam0/image_raw", "/cam0/pose"]
+    assert len(topics["/cam0/image_raw"]) == 6 and topics["/cam0/image_raw"][0][1].encoding == "rgb8"
+    (test,) = read_sequences(out, "rosbag", "test")
+    assert len(test) == 6 and test.intrinsics.width == 32
+
+
+def bag(path: Path, *, images=8, poses_offset_s=0.0, encoding="rgb8", tf=False, rate_hz=10.0) -> Path:
+    """A one-camera bag: images on /cam/image, poses on /gt/pose (or a tf chain map → base → cam_optical)."""
+    store = typestore()
+    with McapWriter(path) as writer:
+        for index in range(images):
+            stamp = T0 + int(index * 1e9 / rate_hz)
+            pose_stamp = stamp + int(poses_offset_s * 1e9)
+            if encoding == "rgb8":
+                pixels = np.full((6, 8, 3), 10 * index, np.uint8)
+                message = ros_messages.image_message(store, stamp, "cam_optical", pixels)
+            else:
+                message = store.types[ros_messages.IMAGE](
+                    header=ros_messages.header(store, stamp, "cam_optical"), height=6, width=8, encoding=encoding,
+                    is_bigendian=0, step=32, data=np.zeros(6 * 32, np.uint8))
+            # Logged when the image is (an unindexed bag is read in log-time order), stamped as the pose.
+            if tf:
+                writer.write("/tf", ros_messages.TF, stamp,
+                             ros_messages.transform(store, pose_stamp, "map", "base", [index, 0, 0], [1, 0, 0, 0]))
+            else:
+                writer.write("/gt/pose", ros_messages.POSE, stamp,
+                             ros_messages.pose_stamped(store, pose_stamp, "map", [index, 0, 0], [1, 0, 0, 0]))
+            writer.write("/cam/image", ros_messages.IMAGE, stamp, message)
+        if tf:  # the camera's optical frame 0.5 m above the base, turned 90° about x
+            half = np.sqrt(0.5)
+            writer.write("/tf_static", ros_messages.TF, T0 + int(images * 1e9 / rate_hz),
+                         ros_messages.transform(store, T0, "base", "cam_optical", [0, 0, 0.5], [half, half, 0, 0]))
+    return path
+
+
+def describe(root: Path, **camera) -> Path:
+    entry = {"image_topic": "/cam/image", "pose_topic": "/gt/pose", **camera}
+    entry = {key: value for key, value in entry.items() if value is not None}
+    (root / "rosbag.yaml").write_text(yaml.safe_dump({"cameras": [entry],
+                                                      "splits": {"train": ["run.mcap"], "test": ["run.mcap"]}}))
+    return root
+
+
+def test_a_tf_chain_composes_its_links_at_each_image_stamp(tmp_path):
+    bag(tmp_path / "run.mcap", tf=True)
+    describe(tmp_path, pose_topic=None, tf=["map", "cam_optical"])
+    (sequence,) = read_sequences(tmp_path, "rosbag", "train")
+    assert len(sequence) == 8 and sequence.name == f"{tmp_path.name}/run"
+    torch.testing.assert_close(sequence.positions[3], torch.tensor([3.0, 0.0, 0.5], dtype=torch.float64))
+    half = np.sqrt(0.5)
+    torch.testing.assert_close(sequence.quaternions[3], torch.tensor([half, half, 0, 0], dtype=torch.float64))
+
+
+def test_images_without_a_pose_within_the_tolerance_are_left_out_and_listed(tmp_path, caplog):
+    path = bag(tmp_path / "run.mcap")
+    # Drop the poses of images 2 and 5: rewrite the bag without them.
+    store, found = typestore(), read_back(path)
+    path.unlink()
+    with McapWriter(path) as writer:
+        for (time, pose), (_, image) in zip(found["/gt/pose"], found["/cam/image"]):
+            if pose.pose.position.x not in (2.0, 5.0):
+                writer.write("/gt/pose", ros_messages.POSE, time, pose)
+            writer.write("/cam/image", ros_messages.IMAGE, time, image)
+    describe(tmp_path)
+    with caplog.at_level("WARNING"):
+        (sequence,) = read_sequences(tmp_path, "rosbag", "test")
+    assert sequence.positions[:, 0].tolist() == [0.0, 1.0, 3.0, 4.0, 6.0, 7.0]
+    assert "2 images on /cam/image have no pose within 0.02 s" in caplog.text
+    assert "1700000000.200 s, 1700000000.500 s" in caplog.text
+
+
+def test_a_missing_topic_lists_the_topics_the_bag_has(tmp_path):
+    bag(tmp_path / "run.mcap")
+    describe(tmp_path, image_topic="/camera/image_raw")
+    data_error(lambda: read_sequences(tmp_path, "rosbag", "train"), "run.mcap: no topic /camera/image_raw",
+               "/cam/image (sensor_msgs/msg/Image)", "/gt/pose (geometry_msgs/msg/PoseStamped)")
+
+
+def test_an_image_encoding_vipr_cannot_read_is_named(tmp_path):
+    bag(tmp_path / "run.mcap", encoding="32FC1")
+    describe(tmp_path)
+    data_error(lambda: read_sequences(tmp_path, "rosbag", "train"), "/cam/image has image encoding '32FC1'")
+
+
+def test_poses_that_never_meet_the_images_give_both_time_spans(tmp_path):
+    bag(tmp_path / "run.mcap", poses_offset_s=100.0)
+    describe(tmp_path)
+    data_error(lambda: read_sequences(tmp_path, "rosbag", "train"),
+               "the poses on /gt/pose (1700000100.000–1700000100.700 s) never come within 0.02 s",
+               "images on /cam/image (1700000000.000–1700000000.700 s)")
+
+
+def test_a_truncated_bag_names_the_file_and_how_far_it_reads(tmp_path):
+    path = bag(tmp_path / "run.mcap")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) * 2 // 3])
+    describe(tmp_path)
+    message = data_error(lambda: read_sequences(tmp_path, "rosbag", "train"), "run.mcap: truncated",
+                         f"of {len(data) * 2 // 3} bytes")
+    assert "messages" in message
+    assert not list((tmp_path / ".vipr-cache" / "bags").glob("*"))  # no half-extracted frames stay
+
+
+def test_a_bad_description_is_one_line_naming_the_key(tmp_path):
+    bag(tmp_path / "run.mcap")
+    data_error(lambda: read_sequences(tmp_path, "rosbag", "train"), "no rosbag.yaml")
+    (tmp_path / "rosbag.yaml").write_text(yaml.safe_dump({"cameras": [{"image_topic": "/cam/image"}],
+                                                          "splits": {"train": ["run.mcap"]}}))
+    data_error(lambda: read_sequences(tmp_path, "rosbag", "train"), "give one pose source")
+    assert len(read_sequences(describe(tmp_path), "rosbag", "train")[0]) == 8
+    (tmp_path / "rosbag.yaml").write_text(yaml.safe_dump({"cameras": [{"image_topic": "/cam/image",
+                                                                       "pose_topic": "/gt/pose"}],
+                                                          "splits": {"train": ["gone.mcap"]}}))
+    data_error(lambda: read_sequences(tmp_path, "rosbag", "train"), "splits.train: gone.mcap does not exist")
+
+
+def test_a_bag_written_as_it_comes_reads_at_any_point(tmp_path):
+    """A killed writer leaves what every pwrite put in the file: copy it while still open."""
+    store = typestore()
+    writer = McapWriter(tmp_path / "poses.mcap")
+    for index in range(5):
+        writer.write("/vipr/pose", ros_messages.POSE, T0 + index,
+                     ros_messages.pose_stamped(store, T0 + index, "map", [index, 0, 0], [1, 0, 0, 0]))
+        shutil.copy(writer.path, tmp_path / f"snapshot-{index}.mcap")
+    for index in range(5):
+        poses = read_back(tmp_path / f"snapshot-{index}.mcap")["/vipr/pose"]
+        assert [pose.pose.position.x for _, pose in poses] == list(range(index + 1))
+    writer.close()
+
+
+def test_the_pipeline_trains_every_stage_on_bags_and_predict_gives_its_poses_into_a_bag(bag_pipeline, bag_root,
+                                                                                       synthetic_root, tmp_path):
+    """The round trip: bags → vipr pipeline → report; vipr predict --bag on the test bag → a bag whose
+    /vipr/pose holds the report's test predictions of the online PE, stamped with the images' stamps,
+    and the poses predict gives on the same frames as an image folder."""
+    import json
+
+    from vipr.orchestration.cli import main
+
+    report = json.loads((bag_pipeline / "report.json").read_text())
+    assert {"apr", "vipr_paper", "pe_online", "fusion_ekf"} <= set(report["methods"])
+    assert (bag_pipeline / "dataset.yaml").read_text().count("format: rosbag") == 1
+    checkpoint = str(bag_pipeline / "pe_online" / "checkpoints" / "last.ckpt")
+    out = tmp_path / "poses.mcap"
+    assert main(["predict", "--pe_checkpoint", checkpoint, "--bag", str(bag_root / "warehouse" / "seq-03.mcap"),
+                 "--image_topic", "/cam0/image_raw", "--out", str(out), "--out", str(tmp_path / "poses.csv")]) == 0
+    assert main(["predict", "--pe_checkpoint", checkpoint, "--images", str(synthetic_root / "warehouse" / "seq-03"),
+                 "--out", str(tmp_path / "folder.mcap")]) == 0
+    topics = read_back(out)
+    assert sorted(topics) == ["/tf", "/vipr/path", "/vipr/pose"]
+    poses = topics["/vipr/pose"]
+
+    def values(found):
+        return np.array([[p.pose.pose.position.x, p.pose.pose.position.y, p.pose.pose.position.z,
+                          p.pose.pose.orientation.w, p.pose.pose.orientation.x, p.pose.pose.orientation.y,
+                          p.pose.pose.orientation.z] for _, p in found])
+
+    got = values(poses)
+    np.testing.assert_array_equal(got, values(read_back(tmp_path / "folder.mcap")["/vipr/pose"]))
+    frames = np.loadtxt(tmp_path / "poses.csv", delimiter=",", skiprows=1, usecols=1).astype(int)
+    assert len(frames) == len(poses)
+    images = read_back(bag_root / "warehouse" / "seq-03.mcap")["/cam0/image_raw"]
+    stamps = [ros_messages.stamp_ns(image.header) for _, image in images]
+    assert [time for time, _ in poses] == [stamps[frame] for frame in frames]
+    assert all(ros_messages.stamp_ns(p.header) == time for time, p in poses)
+    assert all(p.pose.covariance[0] > 0 for _, p in poses)  # the online PE's position variance
+    assert len(topics["/tf"]) == len(poses) and len(topics["/vipr/path"][-1][1].poses) <= len(poses)
+    # The report's test predictions (6 decimals in the CSV); the offline pass has no window for the last frames.
+    predicted = np.loadtxt(bag_pipeline / "pe_online" / "predictions" / "test.csv", delimiter=",", skiprows=1,
+                           usecols=range(1, 9))
+    by_frame = dict(zip(frames.tolist(), got))
+    assert len(predicted) >= len(got) - 2
+    np.testing.assert_allclose(np.stack([by_frame[int(frame)] for frame in predicted[:, 0]]), predicted[:, 1:],
+                               rtol=0, atol=1e-5)
+
+
+def test_predict_from_a_bag_refuses_a_missing_topic_in_one_line(bag_root, tmp_path, capsys):
+    from vipr.orchestration.cli import main
+
+    assert main(["predict", "--pe_checkpoint", str(tmp_path / "none.ckpt"), "--bag",
+                 str(bag_root / "warehouse" / "seq-03.mcap"), "--image_topic", "/camera/image",
+                 "--out", str(tmp_path / "p.mcap")]) == 2
+    error = capsys.readouterr().err
+    assert "no topic /camera/image" in error and "/cam0/image_raw (sensor_msgs/msg/Image)" in error
+    assert "Traceback" not in error
+    assert main(["predict", "--pe_checkpoint", str(tmp_path / "none.ckpt"), "--bag",
+                 str(bag_root / "warehouse" / "seq-03.mcap"), "--out", str(tmp_path / "p.mcap")]) == 2
+    assert "give --image_topic" in capsys.readouterr().err
