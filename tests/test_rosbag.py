@@ -110,16 +110,37 @@ def test_synth_writes_bags_that_read_as_a_dataset(tmp_path):
     assert len(test) == 6 and test.intrinsics.width == 32
 
 
-def bag(path: Path, *, images=8, poses_offset_s=0.0, encoding="rgb8", tf=False, rate_hz=10.0) -> Path:
-    """A one-camera bag: images on /cam/image, poses on /gt/pose (or a tf chain map → base → cam_optical)."""
+def pose_of(store, kind: str, stamp: int, position):
+    """A pose message of ``kind`` (PoseStamped, PoseWithCovarianceStamped or Odometry) at ``position``."""
+    stamped = ros_messages.pose_stamped(store, stamp, "map", position, [1, 0, 0, 0])
+    if kind == ros_messages.POSE:
+        return stamped
+    with_covariance = store.types["geometry_msgs/msg/PoseWithCovariance"](pose=stamped.pose, covariance=np.zeros(36))
+    if kind == ros_messages.POSE_WITH_COVARIANCE:
+        return store.types[kind](header=stamped.header, pose=with_covariance)
+    zero = store.types["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    twist = store.types["geometry_msgs/msg/TwistWithCovariance"](
+        twist=store.types["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=np.zeros(36))
+    return store.types[kind](header=stamped.header, child_frame_id="cam_optical", pose=with_covariance, twist=twist)
+
+
+def bag(path: Path, *, images=8, poses_offset_s=0.0, encoding="rgb8", tf=False, rate_hz=10.0,
+        pose_type=ros_messages.POSE) -> Path:
+    """A one-camera bag: images on /cam/image, poses on /gt/pose (or a tf chain map → base → cam_optical);
+    ``encoding`` "png" writes CompressedImage messages."""
     store = typestore()
     with McapWriter(path) as writer:
         for index in range(images):
             stamp = T0 + int(index * 1e9 / rate_hz)
             pose_stamp = stamp + int(poses_offset_s * 1e9)
+            pixels = np.full((6, 8, 3), 10 * index, np.uint8)
+            image_type = ros_messages.IMAGE
             if encoding == "rgb8":
-                pixels = np.full((6, 8, 3), 10 * index, np.uint8)
                 message = ros_messages.image_message(store, stamp, "cam_optical", pixels)
+            elif encoding == "png":
+                image_type = ros_messages.COMPRESSED_IMAGE
+                message = store.types[image_type](header=ros_messages.header(store, stamp, "cam_optical"), format="png",
+                                                  data=np.frombuffer(cv2.imencode(".png", pixels)[1], np.uint8))
             else:
                 message = store.types[ros_messages.IMAGE](
                     header=ros_messages.header(store, stamp, "cam_optical"), height=6, width=8, encoding=encoding,
@@ -129,9 +150,8 @@ def bag(path: Path, *, images=8, poses_offset_s=0.0, encoding="rgb8", tf=False, 
                 writer.write("/tf", ros_messages.TF, stamp,
                              ros_messages.transform(store, pose_stamp, "map", "base", [index, 0, 0], [1, 0, 0, 0]))
             else:
-                writer.write("/gt/pose", ros_messages.POSE, stamp,
-                             ros_messages.pose_stamped(store, pose_stamp, "map", [index, 0, 0], [1, 0, 0, 0]))
-            writer.write("/cam/image", ros_messages.IMAGE, stamp, message)
+                writer.write("/gt/pose", pose_type, stamp, pose_of(store, pose_type, pose_stamp, [index, 0, 0]))
+            writer.write("/cam/image", image_type, stamp, message)
         if tf:  # the camera's optical frame 0.5 m above the base, turned 90° about x
             half = np.sqrt(0.5)
             writer.write("/tf_static", ros_messages.TF, T0 + int(images * 1e9 / rate_hz),
@@ -139,12 +159,46 @@ def bag(path: Path, *, images=8, poses_offset_s=0.0, encoding="rgb8", tf=False, 
     return path
 
 
-def describe(root: Path, **camera) -> Path:
+def describe(root: Path, bag_name: str = "run.mcap", test=None, **camera) -> Path:
     entry = {"image_topic": "/cam/image", "pose_topic": "/gt/pose", **camera}
     entry = {key: value for key, value in entry.items() if value is not None}
     (root / "rosbag.yaml").write_text(yaml.safe_dump({"cameras": [entry],
-                                                      "splits": {"train": ["run.mcap"], "test": ["run.mcap"]}}))
+                                                      "splits": {"train": [bag_name], "test": test or [bag_name]}}))
     return root
+
+
+@pytest.mark.parametrize("pose_type", [ros_messages.POSE, ros_messages.POSE_WITH_COVARIANCE, ros_messages.ODOMETRY])
+@pytest.mark.parametrize("encoding", ["rgb8", "png"])
+def test_every_pose_source_and_image_message_reads(tmp_path, pose_type, encoding):
+    bag(tmp_path / "run.mcap", pose_type=pose_type, encoding=encoding)
+    (sequence,) = read_sequences(describe(tmp_path), "rosbag", "train")
+    assert sequence.positions[:, 0].tolist() == list(range(8))
+    assert cv2.imread(str(sequence.images[3]))[0, 0].tolist() == [30, 30, 30]
+
+
+@pytest.mark.parametrize("kind", ["ros1", "ros2-sqlite3"])
+def test_ros1_bags_and_ros2_sqlite3_folders_read_as_the_mcap_does(tmp_path, kind):
+    from rosbags.convert import convert
+    from rosbags.typesys import Stores, get_typestore
+
+    source = bag(tmp_path / "source.mcap")
+    target = tmp_path / ("run.bag" if kind == "ros1" else "run")
+    convert([source], target, "sqlite3", 8, None, "file", typestore(),
+            get_typestore(Stores.ROS1_NOETIC) if kind == "ros1" else None, [], [], [], [])
+    (converted,) = read_sequences(describe(tmp_path, target.name), "rosbag", "train")
+    (original,) = read_sequences(describe(tmp_path, "source.mcap"), "rosbag", "train")
+    torch.testing.assert_close(converted.positions, original.positions)
+    torch.testing.assert_close(converted.timestamps, original.timestamps)
+    assert np.array_equal(cv2.imread(str(converted.images[5])), cv2.imread(str(original.images[5])))
+
+
+def test_a_split_by_time_range_keeps_those_frames(tmp_path):
+    bag(tmp_path / "run.mcap")
+    describe(tmp_path, test=[{"bag": "run.mcap", "from_s": 0.25, "to_s": 0.55}])
+    (sequence,) = read_sequences(tmp_path, "rosbag", "test")
+    assert sequence.positions[:, 0].tolist() == [3.0, 4.0, 5.0]
+    assert sequence.name == f"{tmp_path.name}/run@0.25-0.55s"
+    assert len(read_sequences(tmp_path, "rosbag", "train")[0]) == 8
 
 
 def test_a_tf_chain_composes_its_links_at_each_image_stamp(tmp_path):

@@ -202,3 +202,30 @@ def test_vipr_fetch_unpack_on_a_full_disk(disk, server, tmp_path, capsys):
     filler.unlink()
     assert main(args) == 0 and (out / "chess" / "seq-01").is_dir()
     assert len(server.requests) == 1  # the rerun unpacked the archive it had
+
+
+def test_vipr_predict_bag_output_on_a_full_disk(disk, pipeline_run, synthetic_root, tmp_path, capsys):
+    """A ROS 2 bag output (.mcap) that runs out of room mid-run keeps the poses so far in a readable bag."""
+    from rosbags.highlevel import AnyReader
+
+    from vipr.core.mcap_writer import typestore
+
+    _, runs = pipeline_run
+    (pe_checkpoint,) = runs.rglob("pe_online/checkpoints/last.ckpt")
+    images = next(path for path in sorted(synthetic_root.rglob("seq-*")) if path.is_dir())
+    out = disk / "poses.mcap"
+    args = ["predict", "--pe_checkpoint", str(pe_checkpoint), "--images", str(images), "--out", str(out),
+            "--covariance", str(tmp_path / "covariance.csv")]
+    (disk / "room").write_bytes(b"\0" * 8192)
+    filler = fill(disk, leave=0)
+    (disk / "room").unlink()
+    full_disk_error(capsys, main(args), out)
+
+    def poses():
+        with AnyReader([out], default_typestore=typestore()) as reader:
+            return [time for connection, time, _ in reader.messages() if connection.topic == "/vipr/pose"]
+
+    written = poses()
+    assert len(written) > 2
+    filler.unlink()
+    assert main(args) == 0 and len(poses()) > len(written)
