@@ -346,3 +346,95 @@ def test_predict_from_a_bag_refuses_a_missing_topic_in_one_line(bag_root, tmp_pa
     assert main(["predict", "--pe_checkpoint", str(tmp_path / "none.ckpt"), "--bag",
                  str(bag_root / "warehouse" / "seq-03.mcap"), "--out", str(tmp_path / "p.mcap")]) == 2
     assert "give --image_topic" in capsys.readouterr().err
+
+
+class WebSocket:
+    """The least of a WebSocket client (RFC 6455) that the Foxglove protocol needs: text frames out
+    (masked, as a client must), text and binary frames in."""
+
+    def __init__(self, port: int, timeout: float = 60.0):
+        import socket
+        import time
+
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                self.sock = socket.create_connection(("127.0.0.1", port), timeout=timeout)
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        self.sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+                           "Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+                           "Sec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n").encode())
+        response = b""
+        while b"\r\n\r\n" not in response:
+            response += self.sock.recv(1)
+        assert response.startswith(b"HTTP/1.1 101"), response
+
+    def _exact(self, count: int) -> bytes:
+        data = b""
+        while len(data) < count:
+            chunk = self.sock.recv(count - len(data))
+            assert chunk, "the server closed the connection"
+            data += chunk
+        return data
+
+    def receive(self) -> tuple[int, bytes]:
+        import struct
+
+        first, second = self._exact(2)
+        length = second & 0x7F
+        if length == 126:
+            (length,) = struct.unpack(">H", self._exact(2))
+        elif length == 127:
+            (length,) = struct.unpack(">Q", self._exact(8))
+        return first & 0x0F, self._exact(length)
+
+    def send_text(self, text: str) -> None:
+        import os
+        import struct
+
+        data, mask = text.encode(), os.urandom(4)
+        head = bytes([0x81]) + (bytes([0x80 | len(data)]) if len(data) < 126 else bytes([0x80 | 126]) + struct.pack(">H", len(data)))
+        self.sock.sendall(head + mask + bytes(byte ^ mask[index % 4] for index, byte in enumerate(data)))
+
+
+def test_predict_serves_a_live_view_to_foxglove_on_localhost(bag_pipeline, bag_root):
+    """vipr predict --foxglove: a client on 127.0.0.1 sees the channels advertised and, once it
+    subscribes to /vipr/pose, one message per pose (the run waits for it with --foxglove_wait_s)."""
+    import json
+    import socket
+    import struct
+    import threading
+
+    from vipr.orchestration.cli import main
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    checkpoint = str(bag_pipeline / "pe_online" / "checkpoints" / "last.ckpt")
+    codes = []
+    run = threading.Thread(target=lambda: codes.append(main([
+        "predict", "--pe_checkpoint", checkpoint, "--bag", str(bag_root / "warehouse" / "seq-03.mcap"),
+        "--image_topic", "/cam0/image_raw", "--out", str(bag_root.parent / "live.tum"), "--foxglove",
+        "--foxglove_port", str(port), "--foxglove_wait_s", "60"])))
+    run.start()
+    client = WebSocket(port)
+    channels = {}
+    while "/vipr/pose" not in channels:
+        opcode, data = client.receive()
+        if opcode == 1 and json.loads(data).get("op") == "advertise":
+            channels.update({channel["topic"]: channel for channel in json.loads(data)["channels"]})
+    client.send_text(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/vipr/pose"]["id"]}]}))
+    received = 0
+    while received < 38:  # every pose of the 40-frame test sequence (latency 1: frames 1 … 38)
+        opcode, data = client.receive()
+        if opcode == 2 and data[0] == 0x01 and struct.unpack("<I", data[1:5])[0] == 7:
+            received += 1
+    run.join(timeout=120)
+    assert codes == [0]
+    assert channels["/vipr/pose"]["schemaName"] == "foxglove.PoseInFrame"
+    assert {"/vipr/image", "/vipr/path", "/tf"} <= set(channels)
+    assert len((bag_root.parent / "live.tum").read_text().splitlines()) == 39

@@ -53,11 +53,13 @@ def output_format(path: str | Path) -> str:
 
 def stream_poses(vipr: StreamingViPR, frames: Iterable[Frame],
                  on_pose: Callable[[Frame, StreamingPose], None] | None = None,
-                 progress: bool = False) -> list[tuple[Frame, StreamingPose]]:
+                 progress: bool = False, on_frame: Callable[[Frame], None] | None = None,
+                 ) -> list[tuple[Frame, StreamingPose]]:
     """Push every frame; each pose with the frame it belongs to (frame t, not the newest).
 
-    ``on_pose`` is called with each pose as it comes (the writers flush it at once); ``progress``
-    shows frames and frames per second on stderr.
+    ``on_pose`` is called with each pose as it comes (the writers flush it at once), ``on_frame``
+    with each frame as it is read (the live view); ``progress`` shows frames and frames per second
+    on stderr.
     """
     from tqdm import tqdm
 
@@ -68,6 +70,8 @@ def stream_poses(vipr: StreamingViPR, frames: Iterable[Frame],
     for pushed, frame in enumerate(tqdm(frames, desc="vipr predict", unit="frame", disable=not progress,
                                         file=sys.stderr)):
         history[pushed] = Frame(frame.index, frame.timestamp, frame.name, bgr=None, stamp_ns=frame.stamp_ns)
+        if on_frame is not None:
+            on_frame(frame)
         pose = vipr.push(frame.bgr)
         if pose is not None:
             result = (history.pop(pose.frame), pose)
@@ -183,10 +187,12 @@ def predict(*, images: str | None, video: str | None, pe_checkpoint: str, apr_ch
             rpr_checkpoint: str | None = None, flow_weights: str | None = None, outputs: list[str],
             pattern: str | None = None, fps: float | None = None, sequence: str | None = None, device: str = "cpu",
             on_bad_frame: str = "stop", progress: bool = True, threads: int | None = None,
-            overlap: bool = True, covariance: str | None = None) -> None:
+            overlap: bool = True, covariance: str | None = None, foxglove_port: int | None = None,
+            foxglove_wait_s: float = 0.0) -> None:
     """Streaming ViPR over the frames of ``images`` (a folder), ``video`` or ``image_topic`` of ``bag``, poses written to
     ``outputs`` as they come, with ``threads`` torch intra-op threads (default:
-    :func:`~vipr.inference.streaming.streaming_threads`)."""
+    :func:`~vipr.inference.streaming.streaming_threads`); with ``foxglove_port`` the frames and poses
+    are also served live (:mod:`vipr.inference.live_view`)."""
     formats = [(path, output_format(path)) for path in outputs]
     source = Path(images or video or bag).expanduser()
     # The inputs are checked before the checkpoints are loaded (seconds), so a typo fails at once.
@@ -217,11 +223,25 @@ def predict(*, images: str | None, video: str | None, pe_checkpoint: str, apr_ch
         covariance = covariance or str(Path(outputs[0]).with_name(Path(outputs[0]).stem + "_covariance.csv"))
         formats.append((covariance, "covariance"))
         outputs = [*outputs, covariance]
+    view = None
+    if foxglove_port is not None:
+        from vipr.inference.live_view import FoxgloveView
+
+        view = FoxgloveView(foxglove_port, foxglove_wait_s)
     writers = PoseWriters(formats, sequence or (source.name if images else source.stem))
+
+    def on_pose(frame: Frame, pose: StreamingPose) -> None:
+        writers(frame, pose)
+        if view is not None:
+            view.pose(frame, pose)
+
     try:
-        results = stream_poses(vipr, frames, on_pose=writers, progress=progress)
+        results = stream_poses(vipr, frames, on_pose=on_pose, progress=progress,
+                               on_frame=None if view is None else view.frame)
     finally:
         writers.close()
+        if view is not None:
+            view.close()
     print(f"vipr predict: {vipr.frames_seen} frames of {source}, {len(results)} poses "
           f"(frames {results[0][0].index if results else '–'} to {results[-1][0].index if results else '–'}; "
           f"latency {vipr.latency} frames) → {', '.join(outputs)}", file=sys.stderr)

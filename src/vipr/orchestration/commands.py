@@ -176,6 +176,12 @@ def declare_predict(parser: ToolParser) -> None:
     parser.add_argument("--threads", type=int | None, default=None,
                         help="torch intra-op threads (default on a CPU: half the cores, as the encoder and the "
                              "flow thread run side by side)")
+    parser.add_argument("--foxglove", action=ActionYesNo, default=False,
+                        help="serve the frames, poses, path and tf live to Foxglove on ws://127.0.0.1:PORT "
+                             "(pip install 'vipr[live]')")
+    parser.add_argument("--foxglove_port", type=int, default=8765, help="with --foxglove: the port (0: any free one)")
+    parser.add_argument("--foxglove_wait_s", type=float, default=0.0,
+                        help="with --foxglove: wait up to this many seconds for a viewer before the first frame")
     parser.add_argument("--overlap", action=ActionYesNo, default=True,
                         help="run the flow and the window's networks in a second thread beside the encoder "
                              "(--no_overlap: one after the other, with every core for each)")
@@ -193,7 +199,8 @@ def run_predict(options) -> None:
             apr_checkpoint=options.apr_checkpoint, rpr_checkpoint=options.rpr_checkpoint,
             flow_weights=options.flow_weights, outputs=options.out, pattern=options.pattern, fps=options.fps,
             sequence=options.sequence, device=options.device, on_bad_frame=options.on_bad_frame,
-            threads=options.threads, overlap=options.overlap, covariance=options.covariance)
+            threads=options.threads, overlap=options.overlap, covariance=options.covariance,
+            foxglove_port=options.foxglove_port if options.foxglove else None, foxglove_wait_s=options.foxglove_wait_s)
 
 
 # -- vipr pipeline, vipr sweep -----------------------------------------------------------------

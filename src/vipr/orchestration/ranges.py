@@ -171,6 +171,8 @@ BY_NAME: dict[str, Range | tuple[Range, ...]] = {
     "input_scale": POSITIVE,
     "fps": POSITIVE,
     "max_unpacked_gb": POSITIVE,
+    "foxglove_port": count(0, 65535),  # 0: any free port
+    "foxglove_wait_s": NON_NEGATIVE,
     # lists whose every item follows the rule
     "betas": number(0.0, 1.0, high_open=True),
     "crop_scale": POSITIVE,
