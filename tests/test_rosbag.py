@@ -438,3 +438,18 @@ def test_predict_serves_a_live_view_to_foxglove_on_localhost(bag_pipeline, bag_r
     assert channels["/vipr/pose"]["schemaName"] == "foxglove.PoseInFrame"
     assert {"/vipr/image", "/vipr/path", "/tf"} <= set(channels)
     assert len((bag_root.parent / "live.tum").read_text().splitlines()) == 39
+
+
+def test_a_rigs_cameras_recorded_together_are_one_bag_and_one_run(synthetic_root, tmp_path):
+    from dataclasses import replace
+
+    (test,) = read_seven_scenes(synthetic_root, "test", None)
+    (train, _) = read_seven_scenes(synthetic_root, "train", None)
+    rig = [replace(sequence, name=f"{sequence.name}-{camera}", camera=camera, metadata={"run": run})
+           for sequence, run in ((train, "train-run"), (test, "test-run")) for camera in ("left", "right")]
+    out = write_bag_dataset(rig[:2], rig[2:], tmp_path / "rig")
+    assert sorted(path.name for path in (out / "warehouse").iterdir()) == ["test-run.mcap", "train-run.mcap"]
+    streams = read_sequences(out, "rosbag", "test")
+    assert [(stream.name, stream.camera, stream.metadata["run"]) for stream in streams] == [
+        ("warehouse/test-run/left", "left", "warehouse/test-run"), ("warehouse/test-run/right", "right", "warehouse/test-run")]
+    torch.testing.assert_close(streams[1].positions, test.positions, rtol=0, atol=1e-12)

@@ -34,9 +34,10 @@ listed in a warning (at most ten, then a count); a bag whose poses never come wi
 of its images is an error giving both time spans.
 
 Streams: one :class:`~vipr.data.records.Sequence` per bag (or time range) and camera, named
-``<folder>/<bag stem>`` (``<folder>/<bag stem>/<camera>`` where a bag has several cameras; a
-time range adds ``@<from>-<to>s``), ``<folder>`` being the bag's folder under ROOT (ROOT's own
-name for a bag at the top). ``Sequence.timestamps`` are the images' stamps in seconds.
+``<folder>/<bag stem>`` (``<folder>/<bag stem>/<camera>`` where a bag has several cameras, whose
+streams then share the run ``<folder>/<bag stem>``, a row of the report; a time range adds
+``@<from>-<to>s`` to the bag stem), ``<folder>`` being the bag's folder under ROOT (ROOT's own name for a bag at
+the top). ``Sequence.timestamps`` are the images' stamps in seconds.
 
 Reading streams the bag one message at a time, so a bag larger than memory is read; the images
 are decoded once and written as PNG files under ``ROOT/.vipr-cache/bags/`` with an index of the
@@ -198,11 +199,10 @@ def _folder(root: Path, bag: Path) -> str:
 
 
 def _sequence(root: Path, folder: str, part: BagPart, camera: BagCamera, tolerance: float, several: bool) -> Sequence:
-    name = f"{folder}/{part.path.name.removesuffix('.mcap').removesuffix('.bag').removesuffix('.db3')}"
-    if several:
-        name += f"/{camera.name}"
+    run = f"{folder}/{part.path.name.removesuffix('.mcap').removesuffix('.bag').removesuffix('.db3')}"
     if part.start_s is not None or part.stop_s is not None:
-        name += f"@{part.start_s or 0:g}-{part.stop_s if part.stop_s is not None else 'end'}s"
+        run += f"@{part.start_s or 0:g}-{part.stop_s if part.stop_s is not None else 'end'}s"
+    name = f"{run}/{camera.name}" if several else run
     stat = part.path.stat() if part.path.is_file() else max((p.stat() for p in part.path.iterdir()),
                                                              key=lambda s: s.st_mtime_ns)
     key = text_sha256(canonical_json({"bag": part.path.relative_to(root).as_posix(), "size": stat.st_size,
@@ -225,7 +225,9 @@ def _sequence(root: Path, folder: str, part: BagPart, camera: BagCamera, toleran
         positions=torch.tensor(index["positions"], dtype=torch.float64).reshape(-1, 3),
         quaternions=torch.tensor(index["quaternions"], dtype=torch.float64).reshape(-1, 4),
         timestamps=torch.tensor(index["stamps"], dtype=torch.float64) / 1e9,
-        intrinsics=intrinsics, metadata={"bag": str(part.path), "image_topic": camera.image_topic})
+        intrinsics=intrinsics, metadata={"bag": str(part.path), "image_topic": camera.image_topic,
+                                         # a rig's cameras recorded together: the report's row per run
+                                         **({"run": run} if several else {})})
 
 
 def open_bag(path: Path):
