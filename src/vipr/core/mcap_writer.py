@@ -1,4 +1,4 @@
-"""A ROS 2 bag as one MCAP file that is whole after every message (docs/design.md, "ROS bags").
+"""A ROS 2 bag as one MCAP file that is whole after every message (docs/design.md §3, "ROS bags").
 
 ``vipr predict --bag … --out poses.mcap`` and ``vipr synth --format rosbag`` write through this.
 rosbags' own writer (rosbag2.Writer) keeps messages in a 1 MiB chunk in memory and writes the

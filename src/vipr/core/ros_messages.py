@@ -1,4 +1,4 @@
-"""ROS messages to and from vipr's poses and frames (docs/design.md §2 and "ROS bags").
+"""ROS messages to and from vipr's poses and frames (docs/design.md §2, and §3 "ROS bags").
 
 Conventions at this border:
 
