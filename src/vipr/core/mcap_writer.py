@@ -16,6 +16,7 @@ serialises them, their schemas the ``ros2msg`` text the typestore generates.
 
 from __future__ import annotations
 
+import errno
 import os
 import struct
 from pathlib import Path
@@ -79,10 +80,10 @@ class McapWriter:
         buffer = data + _TRAILER
         try:
             written = os.pwrite(self._fd, buffer, self._end)
-            if written != len(buffer):
-                raise OSError(28, "short write")
+            if written != len(buffer):  # a full disk may take part of a write without failing it
+                raise OSError(errno.ENOSPC, "short write")
         except OSError as error:
-            if not is_disk_full(error) and error.errno != 28:
+            if not is_disk_full(error):
                 raise
             # The bytes that did land are past the last complete record: put the old trailer back.
             os.ftruncate(self._fd, self._end)

@@ -64,9 +64,9 @@ def map_covariance(quaternion, covariance: torch.Tensor | None) -> np.ndarray:
     full = np.zeros((6, 6))
     if covariance is None:
         return full.reshape(36)
-    from kornia.geometry.conversions import quaternion_to_rotation_matrix
+    from vipr.core.geometry import quaternion_to_matrix
 
-    rotation = quaternion_to_rotation_matrix(torch.as_tensor(quaternion, dtype=torch.float64).reshape(1, 4))[0]
+    rotation = quaternion_to_matrix(torch.as_tensor(quaternion, dtype=torch.float64))
     blocks = covariance.double()
     full[:3, :3] = blocks[0].numpy()
     full[3:, 3:] = (rotation @ blocks[1] @ rotation.T).numpy()

@@ -48,7 +48,6 @@ camera's entry in rosbag.yaml, so a changed bag or setting is read again.
 
 from __future__ import annotations
 
-import bisect
 import json
 import logging
 import math
@@ -68,14 +67,14 @@ from vipr.core.files import canonical_json, is_disk_full, no_space, text_sha256
 from vipr.core.ros_messages import CAMERA_INFO, IMAGE_TYPES, POSE_TYPES, TF, message_pose, stamp_ns, transform_pose
 from vipr.data.layout import Split, check_root, check_split
 from vipr.data.records import Sequence
+from vipr.data.tum import DEFAULT_TOLERANCE_S, nearest
 
-__all__ = ["DESCRIPTION", "DEFAULT_TOLERANCE_S", "BagCamera", "image_bgr", "open_bag", "read_description",
+__all__ = ["DESCRIPTION", "BagCamera", "image_bgr", "open_bag", "read_description",
            "read_rosbag", "topic_connections"]
 
 log = logging.getLogger(__name__)
 
 DESCRIPTION = "rosbag.yaml"
-DEFAULT_TOLERANCE_S = 0.02
 CACHE = Path(".vipr-cache") / "bags"
 LISTED = 10  # unpaired images named in the warning
 
@@ -338,7 +337,7 @@ def _read_part(part: BagPart, camera: BagCamera, out: Path) -> tuple[list[int], 
                 read, last = read + 1, time
                 if connection.topic == camera.image_topic:
                     stamp = stamp_ns(message.header)
-                    ok, png = cv2.imencode(".png", image_bgr(message, part.path, camera.image_topic))
+                    png = cv2.imencode(".png", image_bgr(message, part.path, camera.image_topic))[1]
                     (out / f"{stamp}.png").write_bytes(png.tobytes())
                     images.append(stamp)
                 elif connection.topic == camera.camera_info:
@@ -409,10 +408,11 @@ def _pair(part: BagPart, camera: BagCamera, images: list[int], poses: dict, tole
 
 
 def _nearest(times: list[int], stamp: int, limit: int) -> int | None:
-    index = bisect.bisect_left(times, stamp)
-    best = min((i for i in (index - 1, index) if 0 <= i < len(times)), key=lambda i: abs(times[i] - stamp),
-               default=None)
-    return best if best is not None and abs(times[best] - stamp) <= limit else None
+    """Index of the time nearest to ``stamp`` if it is at most ``limit`` ns away, else None."""
+    if not times:
+        return None
+    closest = nearest(times, stamp)
+    return closest if abs(times[closest] - stamp) <= limit else None
 
 
 def _pose_lookup(part: BagPart, camera: BagCamera, poses: dict, limit: int):

@@ -57,13 +57,11 @@ def write_bag(path: Path, streams: list[Sequence]) -> None:
     with McapWriter(path) as writer:
         messages = []
         for stream in streams:
-            for index, stamp in enumerate(frame_stamps(stream)):
-                messages.append((stamp, stream.camera, index, stream))
-        for stream in streams:
+            stamps = frame_stamps(stream)
+            messages += [(stamp, stream.camera, index, stream) for index, stamp in enumerate(stamps)]
             if stream.intrinsics is not None:
-                first = frame_stamps(stream)[0]
-                writer.write(f"/{stream.camera}/camera_info", CAMERA_INFO, first,
-                             camera_info_message(writer.store, first, f"{stream.camera}_optical", stream.intrinsics))
+                writer.write(f"/{stream.camera}/camera_info", CAMERA_INFO, stamps[0],
+                             camera_info_message(writer.store, stamps[0], f"{stream.camera}_optical", stream.intrinsics))
         for stamp, camera, index, stream in sorted(messages, key=lambda message: message[:3]):
             bgr = cv2.imread(str(stream.images[index]), cv2.IMREAD_COLOR)
             if bgr is None:

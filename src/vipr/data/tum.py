@@ -77,7 +77,7 @@ from vipr.data.layout import (
 from vipr.core.camera import Intrinsics
 from vipr.data.records import Sequence
 
-__all__ = ["DEFAULT_TOLERANCE_S", "SPLIT_FILES", "image_timestamp", "read_trajectory", "read_tum"]
+__all__ = ["DEFAULT_TOLERANCE_S", "SPLIT_FILES", "image_timestamp", "nearest", "read_trajectory", "read_tum"]
 
 SPLIT_FILES = SEQUENCE_SPLIT_FILES
 TRAJECTORY_FILE = "groundtruth.txt"
@@ -240,6 +240,12 @@ def _read_images(folder: Path) -> list[tuple[int, Path]]:
     return sorted(images.items())
 
 
+def nearest(times: list[int], stamp: int) -> int:
+    """Index of the time in ``times`` (sorted, not empty) nearest to ``stamp`` (the bag reader pairs this way too)."""
+    index = bisect.bisect_left(times, stamp)
+    return min((i for i in (index - 1, index) if 0 <= i < len(times)), key=lambda i: abs(times[i] - stamp))
+
+
 def _read_sequence(scene: str, folder: Path, tolerance_ns: int, intrinsics: Intrinsics | None) -> Sequence:
     trajectory_path = folder / TRAJECTORY_FILE
     images_folder = folder / IMAGES_FOLDER
@@ -267,11 +273,10 @@ def _read_sequence(scene: str, folder: Path, tolerance_ns: int, intrinsics: Intr
     frames: list[tuple[int, Path, tuple]] = []  # (image ns, image, pose)
     before = after = 0
     for stamp, image in images:
-        index = bisect.bisect_left(times, stamp)
-        nearest = min((i for i in (index - 1, index) if 0 <= i < len(times)), key=lambda i: abs(times[i] - stamp))
-        distance = abs(times[nearest] - stamp)
+        closest = nearest(times, stamp)
+        distance = abs(times[closest] - stamp)
         if distance <= tolerance_ns:
-            frames.append((stamp, image, poses[nearest]))
+            frames.append((stamp, image, poses[closest]))
         elif stamp < first:
             before += 1
         elif stamp > last:
@@ -279,7 +284,7 @@ def _read_sequence(scene: str, folder: Path, tolerance_ns: int, intrinsics: Intr
         else:
             problems.append(
                 f"{image}: no pose within {tolerance_ns / _NS_PER_S:g} s in {trajectory_path}; the nearest "
-                f"(line {poses[nearest][0]}) is {distance / _NS_PER_S:.3f} s away "
+                f"(line {poses[closest][0]}) is {distance / _NS_PER_S:.3f} s away "
                 f"(raise tolerance_s in {folder.parent / SETTINGS_FILE} or remove the image)"
             )
     if problems:

@@ -6,7 +6,8 @@ the port over SSH to watch from elsewhere). Open Foxglove, "Open connection", Fo
 
 * ``/vipr/image``: foxglove.RawImage, the newest frame (``bgr8``), as it is read;
 * ``/vipr/pose``: foxglove.PoseInFrame, the camera's pose in ``map`` once the PE gives it;
-* ``/vipr/path``: foxglove.PosesInFrame, every pose so far;
+* ``/vipr/path``: foxglove.PosesInFrame, every pose so far, at most once a second of the stamps
+  (as in the bag: the path grows with the run);
 * ``/tf``: foxglove.FrameTransforms, ``map`` → ``vipr_camera``.
 
 ``wait_s`` holds the first frame back until a viewer subscribes to ``/vipr/pose`` (at most that
@@ -19,7 +20,7 @@ import sys
 import threading
 
 from vipr.core.errors import ConfigError
-from vipr.inference.bag_output import CAMERA_FRAME, MAP_FRAME, PATH_TOPIC, POSE_TOPIC, TF_TOPIC
+from vipr.inference.bag_output import CAMERA_FRAME, MAP_FRAME, PATH_PERIOD_NS, PATH_TOPIC, POSE_TOPIC, TF_TOPIC
 
 IMAGE_TOPIC = "/vipr/image"
 
@@ -57,6 +58,7 @@ class FoxgloveView:
         self.path = PosesInFrameChannel(PATH_TOPIC)
         self.tf = FrameTransformsChannel(TF_TOPIC)
         self.poses = []
+        self.last_path = None
         print(f"vipr predict: Foxglove live view on ws://127.0.0.1:{self.port}", file=sys.stderr, flush=True)
         if wait_s > 0 and not self.subscribed.wait(wait_s):
             print(f"vipr predict: no viewer subscribed to {POSE_TOPIC} within {wait_s:g} s; going on",
@@ -80,7 +82,10 @@ class FoxgloveView:
         placed = Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=w))
         self.poses.append(placed)
         self.pose_channel.log(PoseInFrame(timestamp=_time(stamp), frame_id=MAP_FRAME, pose=placed), log_time=stamp)
-        self.path.log(PosesInFrame(timestamp=_time(stamp), frame_id=MAP_FRAME, poses=list(self.poses)), log_time=stamp)
+        if self.last_path is None or stamp - self.last_path >= PATH_PERIOD_NS:
+            self.path.log(PosesInFrame(timestamp=_time(stamp), frame_id=MAP_FRAME, poses=list(self.poses)),
+                          log_time=stamp)
+            self.last_path = stamp
         self.tf.log(FrameTransforms(transforms=[FrameTransform(
             timestamp=_time(stamp), parent_frame_id=MAP_FRAME, child_frame_id=CAMERA_FRAME,
             translation=Vector3(x=x, y=y, z=z), rotation=Quaternion(x=qx, y=qy, z=qz, w=w))]), log_time=stamp)

@@ -223,12 +223,8 @@ def predict(*, images: str | None, video: str | None, pe_checkpoint: str, apr_ch
         covariance = covariance or str(Path(outputs[0]).with_name(Path(outputs[0]).stem + "_covariance.csv"))
         formats.append((covariance, "covariance"))
         outputs = [*outputs, covariance]
-    view = None
-    if foxglove_port is not None:
-        from vipr.inference.live_view import FoxgloveView
-
-        view = FoxgloveView(foxglove_port, foxglove_wait_s)
     writers = PoseWriters(formats, sequence or (source.name if images else source.stem))
+    view = None
 
     def on_pose(frame: Frame, pose: StreamingPose) -> None:
         writers(frame, pose)
@@ -236,6 +232,10 @@ def predict(*, images: str | None, video: str | None, pe_checkpoint: str, apr_ch
             view.pose(frame, pose)
 
     try:
+        if foxglove_port is not None:
+            from vipr.inference.live_view import FoxgloveView
+
+            view = FoxgloveView(foxglove_port, foxglove_wait_s)
         results = stream_poses(vipr, frames, on_pose=on_pose, progress=progress,
                                on_frame=None if view is None else view.frame)
     finally:
