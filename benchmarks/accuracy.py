@@ -250,7 +250,7 @@ def seed_summary(runs: dict[int, dict]) -> dict:
 
 
 def summary_text(summaries: dict[str, dict]) -> str:
-    from vipr.runs.methods import label
+    from vipr.methods import label
 
     methods = []
     for summary in summaries.values():

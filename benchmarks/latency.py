@@ -60,6 +60,7 @@ from vipr.inference.streaming import streaming_threads
 from vipr.inference.window import WindowViPR
 from vipr.orchestration.commands import TOOLS, tool_parser
 from vipr.orchestration.lightning_cli import run_lightning_cli
+from vipr.orchestration.plan import read_plan
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 PIPELINES = {"quickstart": CONFIGS / "quickstart.yaml", "paper": CONFIGS / "industry3.yaml"}
@@ -80,7 +81,7 @@ def pipeline_options(path: Path):
 
 def stage_module(plan, arguments: list[str]):
     """The (untrained) model of a stage plan, instantiated by vipr's LightningCLI like ``vipr fit``."""
-    configs = [argument for config in plan.configs for argument in ("--config", str(Path(config.absolute).resolve()))]
+    configs = [argument for config in plan.configs for argument in ("--config", str(config))]
     with tempfile.TemporaryDirectory() as folder, warnings.catch_warnings():
         # This script's own command line is not LightningCLI's: it is given its arguments.
         warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
@@ -94,7 +95,7 @@ def untrained(size: str, device: str, overlap: bool, online: bool = False) -> St
     """StreamingViPR (or with ``online`` StreamingOnlinePE) with untrained modules of the configured
     sizes of ``PIPELINES[size]``."""
     options = pipeline_options(PIPELINES[size])
-    plans = options.stages.planned()
+    plans = read_plan(options.stages)
     for name in ("lightning.pytorch", "lightning.fabric"):  # the Trainer's start-up lines, "Seed set to"
         logging.getLogger(name).setLevel(logging.WARNING)
     torch.manual_seed(0)

@@ -12,6 +12,7 @@ import pytest
 from vipr.data.settings import DatasetSettings
 from vipr.orchestration.commands import TOOLS, tool_parser
 from vipr.orchestration.lightning_cli import run_lightning_cli
+from vipr.orchestration.plan import read_plan
 from vipr.orchestration.parsing import read_yaml
 from vipr.orchestration.parsing import tool_parser as bare_parser
 from vipr.orchestration.sweep import load_sweep
@@ -55,9 +56,9 @@ def test_overlay_composes_with_a_stage(overlay, tmp_path):
 def test_pipeline_config_parses_and_names_only_stage_configs(config):
     parser = tool_parser("pipeline", TOOLS["pipeline"])
     options = parser.instantiate_classes(parser.parse_args(["--config", str(config)]))
-    planned = options.stages.planned()
+    planned = read_plan(options.stages)
     assert {"apr", "rpr", "pe"} <= set(planned)
-    named = {Path(path.absolute).resolve() for plan in planned.values() if plan for path in plan.configs}
+    named = {path for plan in planned.values() for path in plan.configs}
     assert named <= set(STAGE_CONFIGS)
     assert options.dataset == DatasetSettings.from_dict(read_yaml(CONFIGS / read_yaml(config)["dataset"]))
 

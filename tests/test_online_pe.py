@@ -20,7 +20,8 @@ from vipr.core.noise import NoiseModel
 from vipr.stages.pe_inputs import WindowPredictions
 from vipr.stages.pe_tracks import StretchDataset, make_tracks, synthetic_apr_errors
 from vipr.nets.online_pe import OnlineFusionNet
-from vipr.runs.methods import label, lookahead, lookahead_text, method
+from vipr.methods import label, lookahead, lookahead_text
+from vipr.methods import row as method
 
 NOISE = NoiseModel(absolute_position_std=[0.8] * 3, absolute_rotation_std=0.1, relative_position_std=[0.02] * 3,
                    relative_rotation_std=0.005, position_correlation=0.9, rotation_correlation=0.7,

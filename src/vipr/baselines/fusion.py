@@ -124,6 +124,11 @@ def fuse_runs(apr_run: str | Path, rpr_run: str | Path, out: str | Path, *, lag:
     return evaluation.write(out, "test", extra)
 
 
+def fuse_stage(inputs: dict[str, Path], folder: Path, dataset: dict, *, lag: int | None) -> None:
+    """The pipeline's EKF methods (:mod:`vipr.methods.builtin`): fuse the ``apr`` and ``rpr`` run folders."""
+    fuse_runs(inputs["apr"], inputs["rpr"], folder, lag=lag, dataset=dataset)
+
+
 def parse_lag(text: str) -> int | None:
     """``--lag``: ``0`` (causal), a number of frames, or ``all`` (None: the RTS smoother)."""
     if text == "all":

@@ -8,8 +8,9 @@ A pipeline config is the ``--config`` of this command (``configs/quickstart.yaml
     preset: quickstart                     # vipr synth generates the dataset when it is missing
     stages: pipelines/quickstart.yaml      # the stage plan: each stage's vipr fit configs
 
-and the stage plan (``configs/pipelines/quickstart.yaml``) gives each stage its ``configs`` (paths
-relative to the plan) and optional extra ``arguments``::
+and the stage plan (``configs/pipelines/quickstart.yaml``, :mod:`vipr.orchestration.plan`) gives each
+stage, a method of the registry (:mod:`vipr.methods`), its ``configs`` (paths relative to the plan)
+and optional extra ``arguments``::
 
     apr: {configs: [../apr_quickstart.yaml]}
     pe_votes: {configs: [../pe_votes_quickstart.yaml], arguments: [--trainer.max_epochs, "10"]}
@@ -17,7 +18,8 @@ relative to the plan) and optional extra ``arguments``::
 
 Every stage runs ``vipr fit`` then ``vipr test`` into its own run folder ``<out>/<stage>``, with
 the pipeline's dataset section (written to ``<out>/dataset.yaml``) and, for the stages that build
-on others, the APR and RPR checkpoints. Dotted options this command does not know
+on others, their checkpoints; a computed method (the EKF) runs its function on their run folders.
+``methods: [mylab.methods]`` imports modules that register methods of one's own (docs/methods.md). Dotted options this command does not know
 (``--trainer.max_epochs 2``) go to every stage. A stage is finished when its ``done.json`` is
 there (written atomically after its test); a rerun skips it. A stage with a checkpoint but no
 ``done.json`` was interrupted: its fit resumes from ``checkpoints/last.ckpt``. ``--redo STAGE``
@@ -43,9 +45,9 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import yaml
 from jsonargparse.typing import Path_fr
@@ -53,59 +55,9 @@ from jsonargparse.typing import Path_fr
 from vipr.core.errors import ConfigError, TrainingInterrupted
 from vipr.core.files import atomic_write_json, atomic_write_text
 from vipr.data.settings import DatasetSettings
-
-
-@dataclass
-class StagePlan:
-    """One stage of a pipeline: its ``vipr fit`` configs and extra arguments."""
-
-    configs: list[Path_fr]
-    arguments: list[str] = field(default_factory=list)
-
-
-@dataclass
-class Stages:
-    """The stages a pipeline runs (paper Table 1 and the project's extra rows).
-
-    Attributes:
-        apr, rpr: the two stages everything else builds on.
-        pe, pe_no_remedy, pe_project, pe_votes, pe_online, e2e: trained from the APR and RPR
-            checkpoints (``pe``: the paper's PE; ``pe_project``: the paper's inputs with the
-            project's residual and remedy; ``pe_votes``, ``pe_online``: the project's PEs).
-        posenet, apr_lstm: the baselines of Table 1.
-        fusion_ekf, fusion_ekf_causal, fusion_ekf_rts: the classical EKF fusion of the tested APR
-            and RPR runs at a lag of 1 frame, 0 frames, and over the whole sequence (RTS).
-    """
-
-    apr: StagePlan | None = None
-    rpr: StagePlan | None = None
-    pe: StagePlan | None = None
-    pe_no_remedy: StagePlan | None = None
-    pe_project: StagePlan | None = None
-    pe_online: StagePlan | None = None
-    pe_votes: StagePlan | None = None
-    e2e: StagePlan | None = None
-    posenet: StagePlan | None = None
-    apr_lstm: StagePlan | None = None
-    fusion_ekf: bool = False
-    fusion_ekf_causal: bool = False
-    fusion_ekf_rts: bool = False
-
-    def planned(self) -> dict[str, StagePlan | None]:
-        """The stages to run, in order: APR and RPR, the stages built on them, the baselines
-        (the fusion stages have no plan: None)."""
-        order = ("apr", "rpr", "pe", "pe_no_remedy", "pe_project", "pe_online", "pe_votes", "e2e",
-                 *FUSION_LAGS, "posenet", "apr_lstm")
-        return {name: None if name in FUSION_LAGS else getattr(self, name) for name in order
-                if (getattr(self, name) if name in FUSION_LAGS else getattr(self, name) is not None)}
-
-
-# Where each stage built on the APR and RPR takes their checkpoints.
-STAGE_INPUTS = {"pe": "data", "pe_no_remedy": "data", "pe_project": "data", "pe_online": "data", "pe_votes": "data",
-                "e2e": "model"}
-# The fusion stages and their lags (None: the RTS smoother over the whole sequence).
-FUSION_LAGS = {"fusion_ekf": 1, "fusion_ekf_causal": 0, "fusion_ekf_rts": None}
-BUILT_ON_STAGES = (*STAGE_INPUTS, *FUSION_LAGS)
+from vipr.methods import get as method_of
+from vipr.methods import load as load_methods
+from vipr.orchestration.plan import StagePlan, built_on, check_dependencies, read_plan
 
 
 def report_options(parser) -> None:
@@ -130,7 +82,11 @@ def declare(parser) -> None:
                         help="training seeds: the whole pipeline once per seed (seed_everything) into "
                              "<out>/seed-<n>, on the same data, and a report of mean ± sd over seeds, "
                              "e.g. --seeds '[0, 1, 2]'")
-    parser.add_argument("--stages", type=Stages, default=Stages(), help="the stage plan (a file of configs/pipelines/)")
+    parser.add_argument("--stages", type=Path_fr | dict[str, Any] | None, default=None,
+                        help="the stage plan: a file of configs/pipelines/, or the plan inline (vipr.orchestration.plan)")
+    parser.add_argument("--methods", type=list[str], default=[],
+                        help="modules of your own methods to import first (each registers its methods: "
+                             "docs/methods.md), e.g. '[mylab.methods]'")
     parser.add_argument("--redo", type=list[str], default=[], help="stages to train again although they finished, "
                                                                     "e.g. --redo '[pe]'")
     parser.add_argument("--scenes", type=list[str] | None, default=None,
@@ -165,11 +121,11 @@ class Pipeline:
 
     def stage_arguments(self, stage: str) -> list[str]:
         plan = self.stages[stage]
-        arguments = [argument for config in plan.configs for argument in ("--config", str(Path(config.absolute).resolve()))]
+        arguments = [argument for config in plan.configs for argument in ("--config", str(config))]
         arguments += ["--dataset", str(self.out / "dataset.yaml"), "--trainer.default_root_dir", str(self.out / stage)]
-        section = STAGE_INPUTS.get(stage)
+        section = method_of(stage).checkpoints
         if section is not None:
-            for source in ("apr", "rpr"):
+            for source in method_of(stage).built_on:
                 arguments += [f"--{section}.init_args.{source}_checkpoint",
                               str(self.out / source / "checkpoints" / "last.ckpt")]
         if self.overlay is not None:
@@ -196,18 +152,17 @@ def whole_run_dataset(options) -> DatasetSettings:
 
 def pipeline_from_options(options, overrides: list[str]) -> Path:
     """Check the parsed options and run the pipeline."""
-    planned = options.stages.planned()
-    if not planned:
+    if options.stages is None:
         raise ConfigError("vipr pipeline: no stages (give --config with a `stages` plan, e.g. configs/quickstart.yaml)")
+    load_methods(options.methods)
+    planned = read_plan(options.stages)
     options.dataset = whole_run_dataset(options)
     scenes = options.data.scenes if options.data.scenes is not None else options.scenes
     if scenes is not None and (not scenes or len(set(scenes)) != len(scenes)):
         raise ConfigError(f"--scenes {scenes}: give one or more different scene names, e.g. '[chess, fire]'")
     if not options.dataset.root:
         raise ConfigError("vipr pipeline: dataset.root is not set (give a dataset section or --dataset.root DIR)")
-    for stage in planned:
-        if stage in BUILT_ON_STAGES and not {"apr", "rpr"} <= set(planned):
-            raise ConfigError(f"vipr pipeline: stage {stage} needs the stages apr and rpr")
+    check_dependencies(planned)
     for stage in options.redo:
         if stage not in planned:
             raise ConfigError(f"--redo {stage}: not a stage of this pipeline (stages: {', '.join(planned)})")
@@ -322,13 +277,13 @@ def finish_wandb_run() -> None:
 def run_stage(pipeline: Pipeline, stage: str) -> str:
     """Fit (or resume) and test one stage; returns what was done."""
     folder = pipeline.out / stage
-    if stage in FUSION_LAGS:
-        from vipr.baselines.fusion import fuse_runs
-
-        fuse_runs(pipeline.out / "apr", pipeline.out / "rpr", folder, lag=FUSION_LAGS[stage],
-                  dataset=pipeline.dataset.identity())
+    method = method_of(stage)
+    if method.make == "compute":
+        compute = method.compute_function()
+        compute({name: pipeline.out / name for name in method.built_on}, folder, pipeline.dataset.identity(),
+                **method.compute_options)
         atomic_write_json(folder / "done.json", {"stage": stage, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
-        return "fused"
+        return "computed"
     arguments = pipeline.stage_arguments(stage)
     checkpoint = folder / "checkpoints" / "last.ckpt"
     resume = checkpoint.is_file()
@@ -345,8 +300,7 @@ def dataset_yaml(dataset: DatasetSettings) -> str:
 
 def run(pipeline: Pipeline, redo: list[str]) -> Path:
     """Data, every stage's fit and test, then the report."""
-    if {"apr", "rpr"} & set(redo):
-        redo += [stage for stage in pipeline.stages if stage in BUILT_ON_STAGES]
+    redo += built_on(pipeline.stages, redo)
     started = time.monotonic()
 
     def say(message: str) -> None:
@@ -374,7 +328,7 @@ def run(pipeline: Pipeline, redo: list[str]) -> Path:
             continue
         say(f"[{index}/{len(stages)}] {stage}: fit and test in {folder}")
         done = run_stage(pipeline, stage)
-        say(f"[{index}/{len(stages)}] {stage}: {done}{'' if done == 'fused' else ' and tested'}")
+        say(f"[{index}/{len(stages)}] {stage}: {done}{'' if done == 'computed' else ' and tested'}")
     from vipr.runs.report import build_report, markdown
 
     result = build_report([pipeline.out / stage for stage in stages], pipeline.out,

@@ -15,7 +15,7 @@ from vipr.core.errors import ConfigError
 from vipr.core.files import atomic_write_bytes
 from vipr.core.geometry import orientation_error_deg, position_error, relative_pose
 from vipr.runs.artifacts import MethodRun
-from vipr.runs.methods import label
+from vipr.methods import label
 
 
 

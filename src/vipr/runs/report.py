@@ -48,8 +48,9 @@ from vipr.runs.artifacts import (
     tested_dataset,
     tum_text,
 )
-from vipr.runs.methods import COMPARISONS, label, lookahead, lookahead_text, ordered
-from vipr.runs.methods import method as describe
+from vipr.methods import comparisons as registered_comparisons
+from vipr.methods import label, lookahead, lookahead_text, ordered
+from vipr.methods import row as describe
 from vipr.runs.plots import frame_errors, plot
 
 # The paper's method, whose gain over APR-only is Table 1's improvement column.
@@ -415,7 +416,7 @@ def seed_report(reports: dict[int, dict], out: str | Path, *, name: str | None =
     "orientation_median_deg": spread, "lookahead_frames", "learned", "seeds", and the coverage
     keys' spreads where the method gives covariances}}, "improvement_percent": spread,
     "improved": n, "comparisons": [...], "per_seed"}``, over the seeds in which the method ran.
-    ``comparisons``: for each pair of :data:`~vipr.runs.methods.COMPARISONS` both present, in how
+    ``comparisons``: for each pair of every registered method's ``compare`` pair (:mod:`vipr.methods`) both present, in how
     many seeds the first's median position error was lower.
     """
     seeds = sorted(reports)
@@ -432,7 +433,7 @@ def seed_report(reports: dict[int, dict], out: str | Path, *, name: str | None =
     gains = [reports[seed]["improvement_percent"] for seed in seeds
              if reports[seed].get("improvement_percent") is not None]
     comparisons = []
-    for first, second in COMPARISONS:
+    for first, second in registered_comparisons():
         pairs = [(reports[seed]["methods"][first]["overall"]["position_median_m"],
                   reports[seed]["methods"][second]["overall"]["position_median_m"]) for seed in seeds
                  if first in reports[seed]["methods"] and second in reports[seed]["methods"]]

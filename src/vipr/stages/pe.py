@@ -182,7 +182,7 @@ class PEModule(AbsolutePoseStage):
 
     @property
     def method(self) -> str:
-        """The report's key (:mod:`vipr.runs.methods`): ``vipr_paper`` for the paper's PE (absolute
+        """The report's key (:mod:`vipr.methods`): ``vipr_paper`` for the paper's PE (absolute
         inputs, absolute output, no remedy), ``pe_votes`` (``pe_votes_no_remedy``) for the vote
         encoding, ``vipr_project`` for the paper's inputs with the project's residual or remedy."""
         if self.hparams.get("method"):

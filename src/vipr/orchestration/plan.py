@@ -1,0 +1,101 @@
+"""A pipeline's stage plan: which registered methods it runs, with which ``vipr fit`` configs.
+
+The plan is a YAML file (``configs/pipelines/quickstart.yaml``), one key per method of the
+registry (:mod:`vipr.methods`), in any order; they run in the registry's order, which puts every
+method after those it is built on::
+
+    apr: {configs: [../apr_quickstart.yaml]}            # paths relative to this file
+    pe_votes: {configs: [../pe_votes_quickstart.yaml], arguments: [--trainer.max_epochs, "10"]}
+    fusion_ekf: true                                    # a computed method (or a method's own configs)
+    posenet: false                                      # not run
+
+A pipeline config may hold the plan inline (``stages: {apr: {configs: [...]}, ...}``); its config
+paths are then relative to the current folder.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from vipr.core.errors import ConfigError
+from vipr.methods import registered
+
+
+@dataclass
+class StagePlan:
+    """One stage of a pipeline: the method's ``vipr fit`` configs (absolute paths) and extra arguments.
+    A computed method's plan has neither."""
+
+    configs: list[Path] = field(default_factory=list)
+    arguments: list[str] = field(default_factory=list)
+
+
+def read_plan(source) -> dict[str, StagePlan]:
+    """The stages of a plan, by method name, in run order.
+
+    Args:
+        source: the plan file (a path; its configs are relative to its folder), or the plan itself
+            as a mapping (a pipeline config's inline ``stages:``; configs relative to the current folder).
+    """
+    if isinstance(source, dict):
+        entries, path, base = source, "(inline)", Path.cwd()
+    else:
+        path = Path(source) if isinstance(source, (str, Path)) else Path(source.absolute)  # jsonargparse Path_fr
+        base = path.parent
+        try:
+            entries = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as error:
+            raise ConfigError(f"stage plan {path}: cannot read it ({error})") from None
+    if not isinstance(entries, dict) or not entries:
+        raise ConfigError(f"stage plan {path}: expected a mapping of method names to {{configs: [...]}} or true")
+    methods = registered()
+    unknown = [name for name in entries if name not in methods]
+    if unknown:
+        raise ConfigError(f"stage plan {path}: {', '.join(map(str, unknown))} not a registered method (registered: "
+                          f"{', '.join(methods)}; a method of your own: its module under the pipeline's `methods:`)")
+    plans = {}
+    for name, method in methods.items():
+        entry = entries.get(name, False)
+        if entry is False or entry is None:
+            continue
+        where = f"stage plan {path}, {name}"
+        if entry is True:
+            configs, arguments = method.default_configs(), []
+        elif isinstance(entry, dict) and set(entry) <= {"configs", "arguments"}:
+            configs = [(base / str(config)).resolve() for config in entry.get("configs") or []]
+            arguments = entry.get("arguments") or []
+            if not isinstance(arguments, list):
+                raise ConfigError(f"{where}: arguments must be a list of strings, got {arguments!r}")
+            arguments = [str(argument) for argument in arguments]
+        else:
+            raise ConfigError(f"{where}: expected true, false or {{configs: [...], arguments: [...]}}, got {entry!r}")
+        if method.make == "fit" and not configs:
+            raise ConfigError(f"{where}: a trained method needs its vipr fit configs ({{configs: [FILE, ...]}})")
+        if method.make == "compute" and (configs or arguments):
+            raise ConfigError(f"{where}: a computed method takes no configs; write `{name}: true`")
+        for config in configs:
+            if not config.is_file():
+                raise ConfigError(f"{where}: config {config} does not exist")
+        plans[name] = StagePlan(configs, arguments)
+    return plans
+
+
+def check_dependencies(plans: dict[str, StagePlan]) -> None:
+    """Every planned method's ``built_on`` methods are planned too."""
+    methods = registered()
+    for name in plans:
+        missing = [other for other in methods[name].built_on if other not in plans]
+        if missing:
+            raise ConfigError(f"vipr pipeline: stage {name} needs the stages {' and '.join(missing)}")
+
+
+def built_on(plans: dict[str, StagePlan], redone: list[str]) -> list[str]:
+    """The planned methods that depend, directly or not, on any of ``redone``."""
+    methods, found = registered(), set(redone)
+    for name in plans:  # run order: a method's inputs come before it
+        if set(methods[name].built_on) & found:
+            found.add(name)
+    return [name for name in plans if name in found and name not in redone]
