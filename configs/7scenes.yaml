@@ -6,4 +6,4 @@ name: 7scenes
 out: runs/7scenes
 dataset: datasets/7scenes.yaml
 scenes: [chess, fire, heads, office, pumpkin, redkitchen, stairs]
-stages: pipelines/7scenes.yaml
+stages: pipelines/paper.yaml

@@ -1,21 +1,5 @@
-# The APR+LSTM baseline (Table 1) with the paper's settings (224² crops, batch 32, mixed precision), for a GPU.
+# The APR+LSTM baseline (Table 1) on Industry scenario #3 with the paper's settings, for a GPU.
+recipe: recipes/paper/apr_lstm.yaml
 dataset: datasets/industry3.yaml
 trainer:
   default_root_dir: runs/industry3/apr_lstm
-  max_epochs: 300
-  precision: 16-mixed
-model:
-  class_path: vipr.stages.apr.APRModule
-  init_args:
-    temporal: lstm
-    alpha: 1.0
-    beta: 30.0
-    learning_rate: 1.0e-4
-    # torchvision's ImageNet GoogLeNet, by name (downloaded once into the torch hub cache under
-    # TORCH_HOME; or a local path). PoseNet (Kendall et al.) also started from pretrained weights.
-    pretrained_backbone: imagenet
-    backbone_learning_rate: 1.0e-5
-data:
-  class_path: vipr.data.datamodule.PoseDataModule
-  init_args:
-    batch_size: 32

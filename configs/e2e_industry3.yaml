@@ -1,17 +1,9 @@
 # The end-to-end ViPR variant (paper §6) on Industry scenario #3, fine-tuned from the stage runs.
+recipe: recipes/paper/e2e.yaml
 dataset: datasets/industry3.yaml
 trainer:
   default_root_dir: runs/industry3/e2e
-  max_epochs: 50
-  precision: 16-mixed
 model:
-  class_path: vipr.stages.e2e.E2EModule
   init_args:
     apr_checkpoint: runs/industry3/apr/checkpoints/last.ckpt
     rpr_checkpoint: runs/industry3/rpr/checkpoints/last.ckpt
-    learning_rate: 1.0e-4
-    backbone_learning_rate: 1.0e-5
-data:
-  class_path: vipr.data.datamodule.PoseDataModule
-  init_args:
-    batch_size: 32

@@ -3,4 +3,4 @@ name: industry3
 out: runs/industry3
 dataset: datasets/industry3.yaml
 preset: industry3
-stages: pipelines/industry3.yaml
+stages: pipelines/paper.yaml

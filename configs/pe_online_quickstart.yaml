@@ -1,27 +1,9 @@
-# The online PE (the project's, not the paper's: docs/design.md §1) on the quickstart data: a
-# recurrent learned-gain filter over each frame's APR pose and RPR step, causal, with a covariance
-# per pose. Needs runs/quickstart/apr and runs/quickstart/rpr.
+# The online PE (the project's, docs/design.md §1) on the quickstart data. Needs runs/quickstart/apr and rpr.
+recipe: recipes/cpu/pe_online.yaml
 dataset: datasets/quickstart.yaml
 trainer:
   default_root_dir: runs/quickstart/pe_online
-  max_epochs: 2
-  log_every_n_steps: 2
-  # Every epoch: the covariance is calibrated on the validation streams at each validation.
-  check_val_every_n_epoch: 1
-model:
-  class_path: vipr.stages.online_pe.OnlinePEModule
-  init_args:
-    # The pose of frame t once frame t+1 has arrived (0: as frame t arrives).
-    lookahead: 1
 data:
-  class_path: vipr.stages.pe_tracks.TrackDataModule
   init_args:
     apr_checkpoint: runs/quickstart/apr/checkpoints/last.ckpt
     rpr_checkpoint: runs/quickstart/rpr/checkpoints/last.ckpt
-    # Every training stretch's APR poses are the truth plus errors drawn from the APR's error
-    # model measured on the held-out frames (data.synthetic_fraction 1), so no augmented views
-    # of the training images are needed.
-    remedy: none
-    batch_size: 16
-    stretch: 96
-    stretches_per_epoch: 128

@@ -1,14 +1,5 @@
-# RPR (paper §3.2) with the paper's settings (FlowNet2-S on 224² crops, batch 100), for a GPU.
+# RPR (paper §3.2) on Industry scenario #3 with the paper's settings, for a GPU.
+recipe: recipes/paper/rpr.yaml
 dataset: datasets/industry3.yaml
 trainer:
   default_root_dir: runs/industry3/rpr
-  max_epochs: 300
-model:
-  class_path: vipr.stages.rpr.RPRModule
-  init_args:
-    alpha: 1.0
-    beta: 10.0
-data:
-  class_path: vipr.data.datamodule.PoseDataModule
-  init_args:
-    batch_size: 100

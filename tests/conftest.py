@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 # No wandb run in the tests (starting an offline one takes about a second): one test in
-# tests/test_loggers.py turns it on to check the offline run. Set before any test starts a
+# tests/orchestration/test_loggers.py turns it on to check the offline run. Set before any test starts a
 # `vipr` process, which inherits it.
 os.environ["WANDB_MODE"] = "disabled"
 # One intra-op thread for the tiny tensors of the tests (and the `vipr` processes they start):
@@ -18,7 +18,7 @@ import tempfile
 
 # torch.hub's cache for every test and every `vipr` process they start, pre-seeded with generated
 # weights under the file names torchvision's weight enums download (random values, the released
-# layout): the real loading code runs and nothing is downloaded. tests/test_pretrained.py covers
+# layout): the real loading code runs and nothing is downloaded. tests/nets/test_pretrained.py covers
 # downloads from a loopback server and the offline error.
 os.environ["TORCH_HOME"] = tempfile.mkdtemp(prefix="vipr-torch-home-")
 

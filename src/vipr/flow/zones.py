@@ -4,7 +4,7 @@ The paper splits each flow field into 16×16 zones and takes the mean of u and o
 "reshaped to 2 × 256" per frame pair and concatenated to 3 × 512 for the three pairs
 (t-1, t), (t, t+1), (t+1, t+2) of a window, because LSTMs struggle with the raw 224×224 field.
 
-Layout of one pair's feature vector (pinned by tests/test_flow.py)::
+Layout of one pair's feature vector (pinned by tests/flow/test_flow.py)::
 
     features[0 : Z²]     mean u (Δx, right) of zone (row r, column c) at index r·Z + c
     features[Z² : 2·Z²]  mean v (Δy, down), same order

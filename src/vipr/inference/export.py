@@ -101,7 +101,7 @@ def export_onnx(vipr: StreamingViPR, out: str | Path, checkpoints: dict[str, str
     """Write each stage as ``<name>.onnx`` (dynamic batch dimension) and the manifest into ``out``.
 
     torch's ONNX exporter (``dynamo=True``) traces the same programs as :func:`export_programs`;
-    ONNX Runtime or TensorRT runs them (tests/test_export.py compares them with the eager stages).
+    ONNX Runtime or TensorRT runs them (tests/inference/test_export.py compares them with the eager stages).
     """
     import importlib.util
 

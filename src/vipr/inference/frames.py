@@ -4,7 +4,7 @@ Training decodes each image with :func:`vipr.core.images.load_rgb` (``cv2.imdeco
 ``cv2.resize`` with the area filter to the configured shorter side, BGR → RGB). Online, a frame
 is decoded once and then resized twice (for the APR and for the flow, which may use other sizes),
 so it uses :func:`~vipr.core.images.decode_bgr` and :func:`~vipr.core.images.resized_rgb`, the
-two steps ``load_rgb`` is made of; tests/test_inference.py pins that they give ``load_rgb``'s bytes.
+two steps ``load_rgb`` is made of; tests/inference/test_inference.py pins that they give ``load_rgb``'s bytes.
 """
 
 from __future__ import annotations

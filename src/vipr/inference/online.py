@@ -10,7 +10,7 @@ The stream starts as the offline pass does (:func:`vipr.stages.pe_tracks.make_tr
 only the first flow pair; frame 1's APR pose starts the state; from frame 2 on every frame is one
 step. With look-ahead 0 the pose of frame n comes with frame n (frame 1's is the APR's own), with
 look-ahead 1 with frame n+1. The same numbers as ``vipr test`` over the same frames
-(tests/test_online_pe.py).
+(tests/stages/test_online_pe.py).
 """
 
 from __future__ import annotations

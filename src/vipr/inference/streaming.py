@@ -161,7 +161,7 @@ class StreamingViPR:
         """``(1, 3, crop, crop)`` float in [0, 1] on the device: resized, converted, centre-cropped.
 
         The crop is ``WindowAugmentation(train=False)``'s (kornia's CenterCrop, top-left corner
-        ``((H - crop) // 2, (W - crop) // 2)``, bit-identical, pinned by tests/test_inference.py)
+        ``((H - crop) // 2, (W - crop) // 2)``, bit-identical, pinned by tests/inference/test_inference.py)
         done by slicing, which is cheaper than kornia's general warp path.
         """
         image = resized_rgb(bgr, self.settings.short_side)

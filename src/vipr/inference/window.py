@@ -5,7 +5,7 @@ forwards (``APRModule.forward`` on the window's three frames), three flows (the 
 in one backend call, :func:`vipr.flow.zones.window_zone_features`), the RPR and the PE. A PE with
 a context of K > 3 frames reads the centre predictions of the K windows around frame t; those
 are recomputed too, each window from its own four frames. :class:`~vipr.inference.streaming.StreamingViPR`
-is tested against it (tests/test_inference.py) and timed against it (benchmarks/latency.py).
+is tested against it (tests/inference/test_inference.py) and timed against it (benchmarks/latency.py).
 """
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ from vipr.core.files import atomic_write_text
 from vipr.data.settings import DatasetSettings
 from vipr.orchestration.checkpoint_io import AtomicCheckpointIO, check_checkpoint_stage, resolve_ckpt_path
 from vipr.orchestration.loggers import RunImages, default_loggers
-from vipr.orchestration.parsing import OneLineErrors
+from vipr.orchestration.parsing import OneLineErrors, expand_recipes
 from vipr.orchestration.ranges import check_options
 
 # Applied before any --config: what every stage shares.
@@ -55,14 +55,19 @@ class RunFolderSaveConfig(SaveConfigCallback):
         if self.already_saved:
             return
         folder = Path(trainer.default_root_dir if stage == "fit" else trainer.log_dir)
+        config = self.config.clone()
+        if "recipe" in config:
+            # The saved config holds what the recipes set; their paths (relative to configs/) would
+            # not resolve from the run folder.
+            config.recipe = None
         if trainer.is_global_zero:
             folder.mkdir(parents=True, exist_ok=True)
             path = folder / self.config_filename
             if self.multifile:
-                self.parser.save(self.config, str(path), skip_none=False, overwrite=True, multifile=True)
+                self.parser.save(config, str(path), skip_none=False, overwrite=True, multifile=True)
             else:
                 # Atomic: a full disk leaves the previous config.yaml, and names the file (DiskFull).
-                atomic_write_text(path, self.parser.dump(self.config, skip_none=False))
+                atomic_write_text(path, self.parser.dump(config, skip_none=False))
         self.already_saved = True
 
 
@@ -89,6 +94,11 @@ class ViprCLI(LightningCLI):
                             help="the dataset: root, format, scenes, image sizes, flow, validation split "
                                  "(a file of configs/datasets/, or --dataset.root DIR …)")
         parser.link_arguments("dataset", "data.init_args.dataset")
+        # Read before parsing (vipr.orchestration.parsing.expand_recipes); accepted here so that
+        # a config may hold it.
+        parser.add_argument("--recipe", type=str | list[str] | None, default=None,
+                            help="in a config file: the recipes it builds on (configs/recipes/, relative to "
+                                 "the file), applied before it")
         # Always present, so every stage writes checkpoints/last.ckpt at every epoch end, on
         # a time interval and when stopped (vipr.callbacks.ResumeCheckpoint).
         parser.add_lightning_class_args(ResumeCheckpoint, "checkpoint")
@@ -244,6 +254,14 @@ def run_lightning_cli(args: list[str] | None, run: bool = True):
     # to a key that another file sets; written as ${trainer.max_epochs}, without the subcommand.
     set_parsing_settings(omegaconf_absolute_to_relative_paths=True)
     words = sys.argv[1:] if args is None else args
+    expanded = expand_recipes(words)
+    if expanded != words:
+        if args is None:
+            # Lightning's DDP launcher starts the other ranks with sys.argv: they get the recipes too.
+            sys.argv[1:] = expanded
+        else:
+            args = expanded
+        words = expanded
     only = words[0] if run and words and words[0] in COMMANDS else None
     try:
         return ViprCLI(

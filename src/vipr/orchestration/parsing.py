@@ -10,6 +10,9 @@
   every stage they run (:func:`split_overrides`).
 * A ``--config`` file must be plain YAML: :func:`check_config_files` names the file, line and
   problem (python tags are refused: configs hold plain values only).
+* A stage config may build on recipes (``recipe: recipes/cpu/apr.yaml``, relative to it):
+  :func:`expand_recipes` gives each as a ``--config`` before the file that names it, so an
+  experiment is a recipe (configs/recipes/, no dataset) plus a dataset file and run folders.
 """
 
 from __future__ import annotations
@@ -129,3 +132,49 @@ def check_config_files(args: list[str]) -> None:
     for path in config_paths(args):
         if path.is_file():
             read_yaml(path)
+
+
+def recipes_of(path: Path, chain: tuple[Path, ...] = ()) -> list[Path]:
+    """The configs a ``--config`` file's ``recipe:`` key names (relative to it; a recipe may name
+    its own), in the order they apply: each recipe's recipes before it, all before ``path``."""
+    if not path.is_file():
+        return []  # jsonargparse names a missing --config file
+    values = read_yaml(path)
+    named = values.get("recipe") if isinstance(values, dict) else None
+    if named is None:
+        return []
+    if isinstance(named, str):
+        named = [named]
+    if not isinstance(named, list) or not all(isinstance(name, str) for name in named):
+        raise ConfigError(f"--config {path}: recipe must be a file or a list of files, got {named!r}")
+    found = []
+    for name in named:
+        recipe = (path.parent / name).resolve()
+        if not recipe.is_file():
+            raise ConfigError(f"--config {path}: recipe {name} does not exist (looked for {recipe})")
+        if recipe in chain or recipe == path.resolve():
+            raise ConfigError(f"--config {path}: recipe {name} names itself through its own recipes")
+        found += [*recipes_of(recipe, (*chain, path.resolve())), recipe]
+    return found
+
+
+def expand_recipes(args: list[str]) -> list[str]:
+    """``args`` with each ``--config FILE`` preceded by ``--config RECIPE`` for the recipes FILE
+    names (an experiment is a recipe plus a dataset). The later file wins where
+    both set a key, as for any ``--config`` given twice."""
+    expanded, index = [], 0
+    while index < len(args):
+        argument = args[index]
+        if argument in ("-c", "--config") and index + 1 < len(args):
+            path, taken = args[index + 1], 2
+        elif argument.startswith("--config="):
+            path, taken = argument.split("=", 1)[1], 1
+        else:
+            expanded.append(argument)
+            index += 1
+            continue
+        for recipe in recipes_of(Path(path)):
+            expanded += ["--config", str(recipe)]
+        expanded += args[index:index + taken]
+        index += taken
+    return expanded

@@ -194,7 +194,7 @@ def test_the_paper_pipeline_reports_the_papers_pe_as_vipr_paper_and_the_projects
     import yaml
     from pathlib import Path
 
-    configs = Path(__file__).parents[1] / "configs"
+    configs = Path(__file__).parents[2] / "configs"
     paper = yaml.safe_load((configs / "pe_industry3.yaml").read_text())
     assert paper["model"]["init_args"]["residual"] is False and paper["data"]["init_args"]["remedy"] == "none"
     plan = yaml.safe_load((configs / "pipelines" / "industry3.yaml").read_text())
@@ -217,7 +217,7 @@ def test_a_data_error_before_training_leaves_no_run_folder(tmp_path, capsys):
 
     from vipr.orchestration.cli import main
 
-    configs = Path(__file__).parents[1] / "configs"
+    configs = Path(__file__).parents[2] / "configs"
     run = tmp_path / "runs" / "apr"
     assert main(["fit", "--config", str(configs / "apr_quickstart.yaml"), "--dataset.root", str(tmp_path / "missing"),
                  "--trainer.default_root_dir", str(run)]) == 2

@@ -21,8 +21,9 @@ import torchvision
 
 from vipr.core.weights import hub_cache_file
 from vipr.orchestration.cli import main
+from vipr.orchestration.plan import read_plan
 
-CONFIGS = Path(__file__).parents[1] / "configs"
+CONFIGS = Path(__file__).parents[2] / "configs"
 SCENES = ("chess", "fire")
 SIZE = (160, 120)
 # The 7-Scenes dataset section's resize and crop (256, 224), scaled down with the frames.
@@ -77,7 +78,7 @@ def scenes_run(synthetic_root, tmp_path_factory):
 def test_every_stage_runs_per_scene_and_the_report_has_a_row_per_scene(scenes_run):
     _, out, _ = scenes_run
     for scene in SCENES:
-        for stage in ("apr", "rpr", "pe", "pe_project", "e2e", "fusion_ekf", "posenet", "apr_lstm"):
+        for stage in read_plan(CONFIGS / "pipelines" / "paper.yaml"):
             assert (out / scene / stage / "done.json").is_file(), (scene, stage)
         # Each scene's runs read only that scene.
         metrics = json.loads((out / scene / "apr" / "metrics.json").read_text())
@@ -85,7 +86,8 @@ def test_every_stage_runs_per_scene_and_the_report_has_a_row_per_scene(scenes_ru
         assert all(name.startswith(scene) for name in metrics["sequences"])
     report = json.loads((out / "report.json").read_text())
     assert report["rows"] == "scene" and report["scenes"] == list(SCENES)
-    assert {"posenet", "apr", "apr_lstm", "vipr_paper", "vipr_project", "e2e", "fusion_ekf"} <= set(report["methods"])
+    assert {"posenet", "apr", "apr_lstm", "vipr_paper", "vipr_project", "e2e", "fusion_ekf", "fusion_ekf_causal",
+            "pe_online"} <= set(report["methods"])
     for method in report["methods"].values():
         assert set(method["sequences"]) == set(SCENES)
         # ∅ total: the mean of the scenes' medians; the pooled row has every scene's test frames.
@@ -122,7 +124,7 @@ def test_a_rerun_skips_every_finished_scene(scenes_run, capsys):
                  "--overlay", str(CONFIGS / "overlays" / "debug.yaml"), "--dataset.holdout_fraction", "0.3",
                  *SMALL]) == 0
     printed = capsys.readouterr().out
-    assert printed.count("finished earlier, skipped") == 16
+    assert printed.count("finished earlier, skipped") == len(SCENES) * len(read_plan(CONFIGS / "pipelines" / "paper.yaml"))
     assert json.loads((out / "report.json").read_text())["methods"] == json.loads(before)["methods"]
 
 

@@ -18,7 +18,7 @@ from vipr.nets.apr import AbsolutePoseNet
 
 from pathlib import Path
 
-CONFIGS = Path(__file__).parents[1] / "configs"
+CONFIGS = Path(__file__).parents[2] / "configs"
 
 
 @pytest.fixture(scope="module")

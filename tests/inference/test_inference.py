@@ -163,7 +163,7 @@ def quickstart_stages(tmp_path, pe: str = "pe_votes"):
     shipped quickstart configs build them, and their input settings."""
     from vipr.orchestration.lightning_cli import run_lightning_cli
 
-    configs = Path(__file__).parents[1] / "configs"
+    configs = Path(__file__).parents[2] / "configs"
     clis = {stage: run_lightning_cli(["--config", str(configs / f"{stage}_quickstart.yaml"),
                                       "--trainer.default_root_dir", str(tmp_path / stage)], run=False)
             for stage in ("apr", "rpr", pe)}

@@ -11,7 +11,7 @@ import yaml
 from vipr.orchestration import cli
 from vipr.orchestration.commands import STREAMING_PREDICT, TOOLS, tool_parser
 
-TESTS = Path(__file__).parent
+TESTS = Path(__file__).parents[1]
 
 
 def write_configs(tmp_path):

@@ -366,7 +366,7 @@ def test_missing_root(tmp_path, format):
     data_error(lambda: read_sequences(missing, format, "train"), str(missing), "does not exist")
 
 
-# A bag dataset names its bags in rosbag.yaml rather than finding scene folders (tests/test_rosbag.py).
+# A bag dataset names its bags in rosbag.yaml rather than finding scene folders (tests/data/test_rosbag.py).
 FOLDER_FORMATS = [format for format in FORMATS if format != "rosbag"]
 
 

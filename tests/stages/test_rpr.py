@@ -16,7 +16,7 @@ from vipr.stages.rpr import RPRModule, window_relative_poses
 
 from datasets import pose_datamodule
 
-CONFIGS = Path(__file__).parents[1] / "configs"
+CONFIGS = Path(__file__).parents[2] / "configs"
 
 
 @contextmanager

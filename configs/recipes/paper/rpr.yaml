@@ -1,7 +1,6 @@
-# RPR (paper §3.2) on a 7-Scenes scene with the paper's settings (FlowNet2-S on 224² crops, batch 100), for a GPU.
-dataset: datasets/7scenes.yaml
+# RPR (paper §3.2) with the paper's settings (FlowNet2-S on 224² crops from the dataset section,
+# batch 100), for a GPU.
 trainer:
-  default_root_dir: runs/7scenes/rpr
   max_epochs: 300
 model:
   class_path: vipr.stages.rpr.RPRModule

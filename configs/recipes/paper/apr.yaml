@@ -1,7 +1,6 @@
-# APR (paper §3.1) with the paper's settings (224² crops, batch 32, mixed precision), for a GPU.
-dataset: datasets/7scenes.yaml
+# APR (paper §3.1) with the paper's settings (224² crops from the dataset section, batch 32,
+# mixed precision), for a GPU.
 trainer:
-  default_root_dir: runs/7scenes/apr
   max_epochs: 300
   precision: 16-mixed
 model:

@@ -27,7 +27,7 @@ from vipr.flow.settings import FlowSettings
 
 from datasets import pose_datamodule
 
-CONFIGS = Path(__file__).parents[1] / "configs"
+CONFIGS = Path(__file__).parents[2] / "configs"
 PROBE = Path(__file__).with_name("ddp_probe.py")
 DDP = ["--trainer.strategy", "ddp", "--trainer.devices", "2"]
 

@@ -11,7 +11,7 @@ import yaml
 from vipr.orchestration.cli import main
 from vipr.orchestration.sweep import DONE, load_sweep, run_local
 
-CONFIGS = Path(__file__).parents[1] / "configs"
+CONFIGS = Path(__file__).parents[2] / "configs"
 
 
 def write_sweep(path: Path, **content) -> Path:

@@ -14,7 +14,7 @@ from lightning.pytorch.loggers import CSVLogger, WandbLogger
 from vipr.orchestration.lightning_cli import run_lightning_cli
 from vipr.orchestration.loggers import default_loggers
 
-CONFIGS = Path(__file__).parents[1] / "configs"
+CONFIGS = Path(__file__).parents[2] / "configs"
 
 
 def test_wandb_offline_run_with_group_and_the_run_folder_images(synthetic_root, tmp_path):
