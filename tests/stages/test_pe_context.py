@@ -195,9 +195,10 @@ def test_the_paper_pipeline_reports_the_papers_pe_as_vipr_paper_and_the_projects
     from pathlib import Path
 
     configs = Path(__file__).parents[2] / "configs"
-    paper = yaml.safe_load((configs / "pe_industry3.yaml").read_text())
+    assert yaml.safe_load((configs / "pe_industry3.yaml").read_text())["recipe"] == "recipes/paper/pe.yaml"
+    paper = yaml.safe_load((configs / "recipes" / "paper" / "pe.yaml").read_text())
     assert paper["model"]["init_args"]["residual"] is False and paper["data"]["init_args"]["remedy"] == "none"
-    plan = yaml.safe_load((configs / "pipelines" / "industry3.yaml").read_text())
+    plan = yaml.safe_load((configs / "pipelines" / "paper.yaml").read_text())
     assert "arguments" not in plan["pe"] and plan["pe_project"]["arguments"][1] == "true"
     # The method names follow from the settings: the paper's PE, the paper's inputs with the
     # project's residual, and the vote PE (with and without the remedy).
