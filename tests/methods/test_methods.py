@@ -105,6 +105,12 @@ def test_the_shipped_methods_run_after_what_they_are_built_on():
     plans = read_plan({"apr": True, "rpr": True, "fusion_ekf": True, "pe_online": True})
     assert list(plans) == ["apr", "rpr", "pe_online", "fusion_ekf"]
     assert built_on(plans, ["rpr"]) == ["pe_online", "fusion_ekf"]
+    # The EKF methods' function, as the registry names it, and their report keys by lag.
+    from vipr.baselines.fusion import COMPUTE, method_name
+
+    assert get("fusion_ekf").compute == COMPUTE and get("fusion_ekf").compute_function() is not None
+    assert [method_name(lag) for lag in (1, 0, None, 5)] == ["fusion_ekf", "fusion_ekf_causal", "fusion_ekf_rts",
+                                                             "fusion_ekf_lag5"]
 
 
 def test_registering_checks_the_spec():

@@ -28,14 +28,21 @@ from vipr.runs.artifacts import (ABSOLUTE_COLUMNS, RELATIVE_COLUMNS, MethodRun, 
 from vipr.stages.metrics import CovarianceEvaluation
 
 METHOD = "fusion_ekf"
+# How the registry names this module's pipeline function (vipr.methods.builtin).
+COMPUTE = f"{__name__}:fuse_stage"
 IDENTITY = torch.tensor([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
 
 
 def method_name(lag: int | None) -> str:
-    """``fusion_ekf`` at ViPR's look-ahead; other lags get their own method name in reports."""
-    if lag == DEFAULT_LAG:
-        return METHOD
-    return f"{METHOD}_causal" if lag == 0 else f"{METHOD}_rts" if lag is None else f"{METHOD}_lag{lag}"
+    """The report key of the EKF at ``lag``: the registered EKF method of that lag
+    (:mod:`vipr.methods.builtin`: ``fusion_ekf`` at 1, ``fusion_ekf_causal`` at 0,
+    ``fusion_ekf_rts`` over the whole sequence), else ``fusion_ekf_lag<k>``."""
+    from vipr.methods import registered
+
+    for method in registered().values():
+        if method.compute == COMPUTE and method.compute_options.get("lag", DEFAULT_LAG) == lag:
+            return next(iter(method.rows))
+    return f"{METHOD}_lag{lag}"
 
 
 def fuse_predictions(apr: Predictions, rpr: Predictions, noise: NoiseModel, lag: int | None = DEFAULT_LAG

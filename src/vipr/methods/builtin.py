@@ -9,7 +9,7 @@ from __future__ import annotations
 from vipr.methods.registry import Method, Row, register
 
 APR_AND_RPR = ("apr", "rpr")
-EKF = "vipr.baselines.fusion:fuse_stage"
+EKF = "vipr.baselines.fusion:fuse_stage"  # vipr.baselines.fusion.COMPUTE
 EKF_READS = "each frame's APR pose and RPR step (error-state EKF"
 ONLINE_READS = "each frame's APR pose and RPR step, state carried along the stream"
 

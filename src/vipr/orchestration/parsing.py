@@ -147,14 +147,14 @@ def recipes_of(path: Path, chain: tuple[Path, ...] = ()) -> list[Path]:
         named = [named]
     if not isinstance(named, list) or not all(isinstance(name, str) for name in named):
         raise ConfigError(f"--config {path}: recipe must be a file or a list of files, got {named!r}")
-    found = []
+    chain, found = (*chain, path.resolve()), []
     for name in named:
         recipe = (path.parent / name).resolve()
         if not recipe.is_file():
             raise ConfigError(f"--config {path}: recipe {name} does not exist (looked for {recipe})")
-        if recipe in chain or recipe == path.resolve():
+        if recipe in chain:
             raise ConfigError(f"--config {path}: recipe {name} names itself through its own recipes")
-        found += [*recipes_of(recipe, (*chain, path.resolve())), recipe]
+        found += [*recipes_of(recipe, chain), recipe]
     return found
 
 

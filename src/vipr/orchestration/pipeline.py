@@ -12,15 +12,15 @@ and the stage plan (``configs/pipelines/quickstart.yaml``, :mod:`vipr.orchestrat
 stage, a method of the registry (:mod:`vipr.methods`), its ``configs`` (paths relative to the plan)
 and optional extra ``arguments``::
 
-    apr: {configs: [../apr_quickstart.yaml]}
-    pe_votes: {configs: [../pe_votes_quickstart.yaml], arguments: [--trainer.max_epochs, "10"]}
+    apr: {configs: [../recipes/cpu/apr.yaml]}
+    pe_votes: {configs: [../recipes/cpu/pe_votes.yaml], arguments: [--trainer.max_epochs, "10"]}
     fusion_ekf: true                       # the classical EKF fusion of the apr and rpr runs (lag 1)
 
 Every stage runs ``vipr fit`` then ``vipr test`` into its own run folder ``<out>/<stage>``, with
 the pipeline's dataset section (written to ``<out>/dataset.yaml``) and, for the stages that build
 on others, their checkpoints; a computed method (the EKF) runs its function on their run folders.
-``methods: [mylab.methods]`` imports modules that register methods of one's own (docs/methods.md). Dotted options this command does not know
-(``--trainer.max_epochs 2``) go to every stage. A stage is finished when its ``done.json`` is
+``methods: [mylab.methods]`` imports modules that register methods of one's own (docs/methods.md).
+Dotted options this command does not know (``--trainer.max_epochs 2``) go to every stage. A stage is finished when its ``done.json`` is
 there (written atomically after its test); a rerun skips it. A stage with a checkpoint but no
 ``done.json`` was interrupted: its fit resumes from ``checkpoints/last.ckpt``. ``--redo STAGE``
 trains a stage (and the stages built on it) again. ``--seeds '[0, 1, 2]'`` runs the whole plan
@@ -123,10 +123,10 @@ class Pipeline:
         plan = self.stages[stage]
         arguments = [argument for config in plan.configs for argument in ("--config", str(config))]
         arguments += ["--dataset", str(self.out / "dataset.yaml"), "--trainer.default_root_dir", str(self.out / stage)]
-        section = method_of(stage).checkpoints
-        if section is not None:
-            for source in method_of(stage).built_on:
-                arguments += [f"--{section}.init_args.{source}_checkpoint",
+        method = method_of(stage)
+        if method.checkpoints is not None:
+            for source in method.built_on:
+                arguments += [f"--{method.checkpoints}.init_args.{source}_checkpoint",
                               str(self.out / source / "checkpoints" / "last.ckpt")]
         if self.overlay is not None:
             # After the dataset file, so that the overlay's dataset keys (num_workers) apply too.

@@ -4,8 +4,8 @@ The plan is a YAML file (``configs/pipelines/quickstart.yaml``), one key per met
 registry (:mod:`vipr.methods`), in any order; they run in the registry's order, which puts every
 method after those it is built on::
 
-    apr: {configs: [../apr_quickstart.yaml]}            # paths relative to this file
-    pe_votes: {configs: [../pe_votes_quickstart.yaml], arguments: [--trainer.max_epochs, "10"]}
+    apr: {configs: [../recipes/cpu/apr.yaml]}           # paths relative to this file
+    pe_votes: {configs: [../recipes/cpu/pe_votes.yaml], arguments: [--trainer.max_epochs, "10"]}
     fusion_ekf: true                                    # a computed method (or a method's own configs)
     posenet: false                                      # not run
 
