@@ -3,6 +3,7 @@ streaming and its exported step, and the covariance checks of the report."""
 
 import csv
 import json
+import math
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from vipr.core.noise import NoiseModel
 from vipr.stages.pe_inputs import WindowPredictions
 from vipr.stages.pe_tracks import StretchDataset, make_tracks, synthetic_apr_errors
 from vipr.nets.online_pe import OnlineFusionNet
+from vipr.stages.online_pe import OnlinePEModule, negative_log_likelihood, pose_covariance
 from vipr.methods import label, lookahead, lookahead_text
 from vipr.methods import row as method
 
@@ -69,7 +71,7 @@ def test_the_untrained_network_is_the_kalman_filter_of_its_error_model(lookahead
     net.rpr_bias.zero_()
     z_p, z_q, dp, dq = straight_stream()
     with torch.no_grad():
-        p, _, log_variance = net(z_p, z_q, dp, dq)
+        p, _, log_variance, _ = net(z_p, z_q, dp, dq)
     filtered, smoothed = reference_filter(z_p[0, :, 0].double().numpy(), dp[0, :, 0].double().numpy(),
                                           0.9, 0.6 * 0.64, 0.4 * 0.64, float(net.process_variance[0]))
     expected = filtered if lookahead == 0 else smoothed
@@ -87,7 +89,7 @@ def test_the_state_carries_along_the_stream_and_step_equals_forward():
     torch.nn.init.normal_(net.head[-1].weight, std=0.1)
     z_p, z_q, dp, dq = straight_stream(20)
     with torch.no_grad():
-        p, _, _ = net(z_p, z_q, dp, dq)
+        p, _, _, _ = net(z_p, z_q, dp, dq)
         state = net.start(z_p[:, 0], z_q[:, 0])
         stepped = []
         for n in range(1, 20):
@@ -103,9 +105,39 @@ def test_the_gains_stay_gains_and_training_can_move_them():
     net = OnlineFusionNet(lookahead=0)
     net.initialise(NOISE)
     z_p, z_q, dp, dq = straight_stream(30)
-    p, _, _ = net(z_p, z_q, dp, dq, truncate=8)
+    p, _, _, _ = net(z_p, z_q, dp, dq, truncate=8)
     p.sum().backward()
     assert net.head[-1].weight.grad.abs().sum() > 0
+
+
+def test_the_likelihood_is_the_gaussian_of_the_covariance_handed_out():
+    generator = torch.Generator().manual_seed(0)
+    errors, apr_error = torch.randn(5, 6, generator=generator), torch.randn(5, 6, generator=generator)
+    log_variance = 0.3 * torch.randn(5, 6, generator=generator)
+    weight = torch.tensor([0.3, 0.7])
+    covariance = pose_covariance(log_variance, apr_error, weight)
+    assert covariance.shape == (5, 2, 3, 3)
+    gaussian = torch.distributions.MultivariateNormal(torch.zeros(3), covariance)
+    expected = (-gaussian.log_prob(errors.view(5, 2, 3)) - 1.5 * math.log(2 * math.pi)).sum(-1).mean() / 6
+    torch.testing.assert_close(negative_log_likelihood(errors, log_variance, apr_error, weight), expected)
+    # Without the second hypothesis: the diagonal Gaussian of the network's variances alone.
+    diagonal = 0.5 * (errors.square() * torch.exp(-log_variance) + log_variance).mean()
+    torch.testing.assert_close(negative_log_likelihood(errors, log_variance, apr_error, torch.zeros(2)), diagonal)
+    torch.testing.assert_close(pose_covariance(log_variance, apr_error, torch.zeros(2)),
+                               torch.diag_embed(log_variance.exp().view(5, 2, 3)))
+
+
+def test_the_hypothesis_weights_learn_at_their_own_rate_and_old_checkpoints_have_none():
+    module = OnlinePEModule(hidden=8, fc_hidden=4, hypothesis_learning_rate=0.02)
+    torch.testing.assert_close(module.apr_hypothesis, torch.full((2,), 0.5))
+    network, hypothesis = module.parameter_groups()
+    assert hypothesis == {"params": [module.apr_hypothesis_logit], "lr": 0.02}
+    assert len(network["params"]) + 1 == len(list(module.parameters())) and network["lr"] == 3e-4
+    state = module.state_dict()
+    del state["apr_hypothesis_logit"]
+    older = OnlinePEModule(hidden=8, fc_hidden=4)
+    assert older.load_state_dict(state, strict=True) is not None
+    assert float(older.apr_hypothesis.detach().max()) < 1e-9
 
 
 def test_tracks_pair_each_frame_with_the_step_into_it():
@@ -238,7 +270,16 @@ def test_streaming_gives_the_offline_poses(online_run, synthetic_root, tmp_path)
         sign = 1.0 if np.dot(offline[frame][3:], streamed[frame][3:]) >= 0 else -1.0
         np.testing.assert_allclose(streamed[frame][:3], offline[frame][:3], atol=1e-5)
         np.testing.assert_allclose(sign * np.array(streamed[frame][3:]), offline[frame][3:], atol=1e-5)
-    assert all(pose.covariance.shape == (2, 3, 3) for _, pose in results)
+    # The covariances too: they read the state's APR error, so a state carried wrong shows here.
+    with open(online_run / "pe_online" / "predictions" / "test_covariance.csv", newline="") as handle:
+        offline_covariance = {int(row["frame"]): [float(row[key]) for key in COVARIANCE_COLUMNS]
+                              for row in csv.DictReader(handle)}
+    streamed_covariance = {frame.index: torch.cat([upper_triangle(pose.covariance[0]), upper_triangle(pose.covariance[1])])
+                           for frame, pose in results}
+    assert sorted(offline_covariance) == common
+    for frame in common:
+        np.testing.assert_allclose(streamed_covariance[frame].double().numpy(), offline_covariance[frame],
+                                   rtol=1e-4, atol=1e-9)
 
 
 def test_predict_writes_the_covariance_beside_the_poses(online_run, synthetic_root, tmp_path):

@@ -71,7 +71,7 @@ class StreamingOnlinePE(StreamingViPR):
             self.state = self.online.network.start(z_p, z_q)
             if self.latency:
                 return None
-            covariance = torch.diag_embed(self.online.network.start_log_variance(1).exp().view(1, 2, 3))
+            covariance = self.online.start_covariance(1)
             return StreamingPose(1, z_p[0].float().cpu(), self.state[1][0].float().cpu(), covariance[0].float().cpu())
         # The RPR's output for the pair (index-1, index), from the last two pairs.
         dp, dq = self.rpr(torch.stack(tuple(self.zones)[-2:])[None])

@@ -225,11 +225,12 @@ class OnlineFusionNet(nn.Module):
         """Whole streams: ``z_p (B, T, 3)``, ``z_q (B, T, 4)``, ``dp (B, T, 3)``, ``dq (B, T, 4)``
         (``dp[:, n]`` is the step n-1 → n; ``dp[:, 0]`` is unused) → the output of every step.
 
-        Returns ``p (B, T', 3)``, ``q (B, T', 4)``, ``log_variance (B, T', 6)`` for frames
+        Returns ``p (B, T', 3)``, ``q (B, T', 4)``, ``log_variance (B, T', 6)`` and ``apr_error
+        (B, T', 6)`` (the state's APR error ``b`` after the step that gave each output) for frames
         ``0 … T-1-lookahead`` (T' = T − lookahead). ``truncate`` detaches the state every so many
         steps (truncated backpropagation through time). Frame 0 has no step of its own: with
-        lookahead 0 its pose is the APR's, with the input scales as its deviations; with
-        lookahead 1 it comes out of step 1.
+        lookahead 0 its pose is the APR's, with the input scales as its deviations and no APR
+        error; with lookahead 1 it comes out of step 1.
         """
         if z_p.dim() != 3 or z_p.shape[-1] != 3 or z_q.shape[:2] != z_p.shape[:2] or z_q.shape[-1] != 4:
             raise ValueError(f"z_p, z_q must have shapes (B, T, 3), (B, T, 4), got {tuple(z_p.shape)}, "
@@ -237,9 +238,10 @@ class OnlineFusionNet(nn.Module):
         if dp.shape != z_p.shape or dq.shape != z_q.shape:
             raise ValueError(f"dp, dq must have the shapes of z_p, z_q, got {tuple(dp.shape)}, {tuple(dq.shape)}")
         state = self.start(z_p[:, 0], z_q[:, 0])
-        positions, quaternions, variances = [], [], []
+        positions, quaternions, variances, errors = [], [], [], []
         if self.lookahead == 0:
-            positions, quaternions, variances = [state[0]], [state[1]], [self.start_log_variance(z_p.shape[0])]
+            positions, quaternions = [state[0]], [state[1]]
+            variances, errors = [self.start_log_variance(z_p.shape[0])], [state[2]]
         for index in range(1, z_p.shape[1]):
             if truncate and index % truncate == 0:
                 state = tuple(part.detach() for part in state)
@@ -247,6 +249,9 @@ class OnlineFusionNet(nn.Module):
             positions.append(p)
             quaternions.append(q)
             variances.append(log_variance)
+            errors.append(state[2])
         if not positions:
-            return z_p[:, :0], z_q[:, :0], z_p.new_zeros(z_p.shape[0], 0, 6)
-        return torch.stack(positions, 1), torch.stack(quaternions, 1), torch.stack(variances, 1)
+            empty = z_p.new_zeros(z_p.shape[0], 0, 6)
+            return z_p[:, :0], z_q[:, :0], empty, empty
+        return (torch.stack(positions, 1), torch.stack(quaternions, 1), torch.stack(variances, 1),
+                torch.stack(errors, 1))

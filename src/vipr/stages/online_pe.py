@@ -8,14 +8,23 @@ last with the state carried along, as on a vehicle. Training backpropagates thro
 with the state detached every ``truncate`` frames (truncated backpropagation through time).
 
 Loss: the paper's form ``α‖p̂ − p‖₂ + β‖q̂ − q/‖q‖‖₂`` on every output, plus ``nll_weight`` times
-the Gaussian negative log-likelihood of the (detached) errors under the output's diagonal
-covariance, which trains the covariance without bending the pose toward frames it calls easy.
+the Gaussian negative log-likelihood of the (detached) errors under the output's covariance,
+which trains the covariance without bending the pose toward frames it calls easy.
 
-The covariance is calibrated on the held-out validation streams at each validation: one factor
-for the position block and one for the rotation block, so that 95 % of the validation frames
-fall inside the 95 % ellipsoid; test and streaming use the calibrated covariance (buffers in the
-checkpoint, so the last checkpoint holds the factors of its own weights when every epoch is
-validated, as the shipped configs do).
+The covariance (:func:`pose_covariance`, per block, position and rotation) is the network's
+diagonal ``D`` (the filter's variance with a learned offset) plus ``w b bᵀ``: the state holds
+the APR's slowly varying error ``b``, and a pose that has drifted looks to the filter just like
+an APR with a bias, so whether the disagreement ``b`` is the APR's error or the pose's is not
+known from the inputs. Two hypotheses, "the estimate is right" (covariance ``D``) and "the APR
+is right" (the truth near the estimate plus ``b``), with weight ``w`` on the second, give the
+second moment ``D + w b bᵀ`` about the estimate. ``w`` (one per block, starting at ½) is learned
+with the network by the same likelihood (its own learning rate: it is one scalar); a checkpoint
+from before it has none (``w = 0``).
+
+The covariance is then calibrated on the held-out validation streams at each validation: one
+factor per block, so that 95 % of the validation frames fall inside the 95 % ellipsoid. Test
+and streaming use the calibrated covariance (buffers in the checkpoint, so the last checkpoint
+holds the factors of its own weights when every epoch is validated, as the shipped configs do).
 """
 
 from __future__ import annotations
@@ -23,7 +32,7 @@ from __future__ import annotations
 import torch
 from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 
-from vipr.core.consistency import CHI2_3
+from vipr.core.consistency import CHI2_3, nees
 from vipr.core.errors import ConfigError
 from vipr.core.geometry import (
     pose_loss,
@@ -52,6 +61,36 @@ def diagonal_covariance(log_variance: torch.Tensor) -> torch.Tensor:
     return torch.diag_embed(variance)
 
 
+def pose_covariance(log_variance: torch.Tensor, apr_error: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``(*, 2, 3, 3)`` position (world, m²) and rotation (rad²) covariances of the online PE's
+    poses, uncalibrated: the network's ``(*, 6)`` log-variances plus ``w b bᵀ`` of the state's APR
+    error ``b (*, 6)`` (position, world; rotation vector), ``w (2,)`` per block (see the module docstring)."""
+    blocks = apr_error.reshape(*apr_error.shape[:-1], 2, 3)
+    return diagonal_covariance(log_variance) + weight.view(2, 1, 1) * blocks[..., :, None] * blocks[..., None, :]
+
+
+def negative_log_likelihood(errors: torch.Tensor, log_variance: torch.Tensor, apr_error: torch.Tensor,
+                            weight: torch.Tensor) -> torch.Tensor:
+    """Mean Gaussian negative log-likelihood (per component, without the constant) of errors
+    ``(*, 6)`` under :func:`pose_covariance`: ``D + w b bᵀ`` per block, D diagonal, inverted and
+    its determinant taken in closed form (Sherman–Morrison, the matrix determinant lemma)."""
+    shape = (*errors.shape[:-1], 2, 3)
+    e, b, variance = errors.reshape(shape), apr_error.reshape(shape), log_variance.exp().reshape(shape)
+    w = weight.view(2)
+    bb = (b.square() / variance).sum(-1)
+    eb = (e * b / variance).sum(-1)
+    ee = (e.square() / variance).sum(-1)
+    denominator = 1.0 + w * bb
+    mahalanobis = ee - w * eb.square() / denominator
+    log_determinant = log_variance.reshape(shape).sum(-1) + torch.log(denominator)
+    return 0.5 * (mahalanobis + log_determinant).mean() / 3.0
+
+
+def _without_hypothesis(state_dict, prefix, *_) -> None:
+    """A checkpoint from before the hypothesis weights: its covariances had none (w = 0)."""
+    state_dict.setdefault(prefix + "apr_hypothesis_logit", torch.full((2,), -30.0))
+
+
 class OnlinePEModule(AbsolutePoseStage):
     """The online PE (see the module docstring).
 
@@ -65,6 +104,9 @@ class OnlinePEModule(AbsolutePoseStage):
         method: the name in metrics.json and the report (default ``pe_online``, or
             ``pe_online_lag0`` with lookahead 0).
         learning_rate: the optimiser's learning rate.
+        hypothesis_learning_rate: the learning rate of the two hypothesis weights' logits (one
+            scalar per block: at the network's rate they would barely move in a CPU recipe's
+            few dozen steps).
         optimizer, lr_scheduler: the optimiser class and its arguments, and a scheduler.
     """
 
@@ -82,6 +124,7 @@ class OnlinePEModule(AbsolutePoseStage):
         truncate: int = 32,
         method: str | None = None,
         learning_rate: float = 3e-4,
+        hypothesis_learning_rate: float = 0.05,
         optimizer: OptimizerCallable = torch.optim.Adam,
         lr_scheduler: LRSchedulerCallable | None = None,
     ):
@@ -94,6 +137,9 @@ class OnlinePEModule(AbsolutePoseStage):
         self.network = OnlineFusionNet(hidden=hidden, fc_hidden=fc_hidden, lookahead=lookahead)
         # Multipliers of the position and rotation variances, from the last validation.
         self.register_buffer("variance_calibration", torch.ones(2))
+        # The logit of the weight w of the "APR is right" hypothesis, per block (module docstring).
+        self.apr_hypothesis_logit = torch.nn.Parameter(torch.zeros(2))
+        self._register_load_state_dict_pre_hook(_without_hypothesis)
         self.register_buffer("has_statistics", torch.zeros((), dtype=torch.bool))
         self.evaluation = CovarianceEvaluation()
         self._validation_nees: list[torch.Tensor] = []
@@ -106,7 +152,18 @@ class OnlinePEModule(AbsolutePoseStage):
 
     def method_metrics(self) -> dict:
         return {"lookahead_frames": self.hparams.lookahead, "learned": True,
-                "variance_calibration": self.variance_calibration.tolist()}
+                "variance_calibration": self.variance_calibration.tolist(),
+                "apr_hypothesis": self.apr_hypothesis.detach().tolist()}
+
+    def parameter_groups(self) -> list[dict]:
+        others = [parameter for name, parameter in self.named_parameters() if name != "apr_hypothesis_logit"]
+        return [{"params": others, "lr": self.hparams.learning_rate},
+                {"params": [self.apr_hypothesis_logit], "lr": self.hparams.hypothesis_learning_rate}]
+
+    @property
+    def apr_hypothesis(self) -> torch.Tensor:
+        """``(2,)`` the weight w of the "APR is right" hypothesis, position and rotation."""
+        return torch.sigmoid(self.apr_hypothesis_logit)
 
     # -- scales ------------------------------------------------------------------------------
     def set_statistics(self, training: list, validation: list, noise: NoiseModel) -> None:
@@ -134,22 +191,24 @@ class OnlinePEModule(AbsolutePoseStage):
     # -- the streams -------------------------------------------------------------------------
     def run(self, batch: dict, truncate: int | None = None) -> tuple[torch.Tensor, ...]:
         """The network over whole tracks or stretches: ``p (B, T', 3)``, ``q (B, T', 4)``,
-        ``log_variance (B, T', 6)`` (uncalibrated) and the frames they belong to ``(B, T')``."""
-        p, q, log_variance = self.network(batch["z_p"], batch["z_q"], batch["dp"], batch["dq"], truncate=truncate)
-        return p, q, log_variance, batch["frames"][:, :p.shape[1]]
+        ``log_variance (B, T', 6)``, the state's APR error ``(B, T', 6)`` and the frames they
+        belong to ``(B, T')``."""
+        p, q, log_variance, apr_error = self.network(batch["z_p"], batch["z_q"], batch["dp"], batch["dq"],
+                                                     truncate=truncate)
+        return p, q, log_variance, apr_error, batch["frames"][:, :p.shape[1]]
 
-    def _loss(self, p, q, log_variance, batch):
+    def _loss(self, p, q, log_variance, apr_error, batch):
         length = p.shape[1]
         p_true, q_true = batch["positions"][:, :length], batch["quaternions"][:, :length]
         pose = pose_loss(p.flatten(0, 1), q.flatten(0, 1), p_true.flatten(0, 1), q_true.flatten(0, 1),
                          alpha=self.hparams.alpha, beta=self.hparams.beta)
         errors = torch.cat([p - p_true, rotation_errors(q, q_true)], dim=-1).detach()
-        nll = 0.5 * (errors.square() * torch.exp(-log_variance) + log_variance).mean()
+        nll = negative_log_likelihood(errors, log_variance, apr_error.detach(), self.apr_hypothesis)
         return pose + self.hparams.nll_weight * nll, pose, nll
 
     def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
-        p, q, log_variance, _ = self.run(batch, truncate=self.hparams.truncate)
-        loss, pose, nll = self._loss(p, q, log_variance, batch)
+        p, q, log_variance, apr_error, _ = self.run(batch, truncate=self.hparams.truncate)
+        loss, pose, nll = self._loss(p, q, log_variance, apr_error, batch)
         size = batch["z_p"].shape[0]
         self.log("train/loss", loss, prog_bar=True, batch_size=size)
         self.log("train/pose_loss", pose, batch_size=size)
@@ -159,19 +218,17 @@ class OnlinePEModule(AbsolutePoseStage):
         return loss
 
     def _evaluate(self, batch: dict, prefix: str) -> None:
-        p, q, log_variance, frames = self.run(batch)
+        p, q, log_variance, apr_error, frames = self.run(batch)
         if p.shape[1] == 0:
             return
-        loss, _, _ = self._loss(p, q, log_variance, batch)
+        loss, _, _ = self._loss(p, q, log_variance, apr_error, batch)
         self.log(f"{prefix}/loss", loss, batch_size=1)
         length = p.shape[1]
         p_true, q_true = batch["positions"][0, :length], batch["quaternions"][0, :length]
-        raw = diagonal_covariance(log_variance[0])
+        raw = pose_covariance(log_variance[0], apr_error[0], self.apr_hypothesis)
         if prefix == "val":
-            errors = torch.cat([p[0] - p_true, rotation_errors(q[0], q_true)], dim=-1)
-            variances = log_variance[0].exp()
-            self._validation_nees.append(torch.stack([(errors[:, :3].square() / variances[:, :3]).sum(-1),
-                                                      (errors[:, 3:].square() / variances[:, 3:]).sum(-1)], -1))
+            errors = torch.cat([p[0] - p_true, rotation_errors(q[0], q_true)], dim=-1).view(length, 2, 3)
+            self._validation_nees.append(nees(errors.flatten(0, 1), raw.flatten(0, 1)).view(length, 2))
             covariance = raw
         else:
             covariance = raw * self.variance_calibration.view(2, 1, 1)
@@ -189,6 +246,7 @@ class OnlinePEModule(AbsolutePoseStage):
             factor = torch.quantile(values, 0.95, dim=0) / CHI2_3[95]
             self.variance_calibration.copy_(factor.clamp_min(1e-6).to(self.variance_calibration))
             self.log("val/variance_calibration_position", float(factor[0]))
+            self.log("val/apr_hypothesis_position", float(self.apr_hypothesis[0]))
             consistency = self.evaluation.consistency()["overall"]
             self.log("val/position_coverage_95_uncalibrated", consistency["position_coverage_95"])
 
@@ -196,4 +254,10 @@ class OnlinePEModule(AbsolutePoseStage):
         """One frame as :meth:`OnlineFusionNet.step`, with the covariance calibrated:
         ``(state, p, q, covariance (B, 2, 3, 3))``."""
         state, p, q, log_variance = self.network.step(state, z_p, z_q, dp, dq)
-        return state, p, q, diagonal_covariance(log_variance) * self.variance_calibration.view(2, 1, 1)
+        return state, p, q, pose_covariance(log_variance, state[2], self.apr_hypothesis) * self.variance_calibration.view(2, 1, 1)
+
+    def start_covariance(self, batch: int) -> torch.Tensor:
+        """``(batch, 2, 3, 3)``: the calibrated covariance of a stream's first pose with lookahead 0
+        (the APR's alone, no APR error known yet)."""
+        log_variance = self.network.start_log_variance(batch)
+        return pose_covariance(log_variance, torch.zeros_like(log_variance), self.apr_hypothesis) * self.variance_calibration.view(2, 1, 1)
