@@ -182,8 +182,8 @@ def test_streaming_at_the_quickstart_configuration_equals_window_by_window(synth
 
     torch.manual_seed(2)
     apr, rpr, pe, settings = quickstart_stages(tmp_path)
-    apr.position_mean.copy_(torch.tensor([4.0, -2.0, 1.5]))
-    apr.position_scale.fill_(2.5)
+    apr.network.regressor.position_mean.copy_(torch.tensor([4.0, -2.0, 1.5]))
+    apr.network.regressor.position_scale.fill_(2.5)
     for parameter in pe.network.head[-1].parameters():
         nn.init.normal_(parameter, std=0.1)  # not the zero correction it starts from
     vipr = StreamingViPR(apr, rpr, pe, settings)
@@ -343,8 +343,8 @@ def test_heads_stage_is_the_apr_forward_after_the_encoder(temporal):
 
     torch.manual_seed(3)
     apr = APRModule(head_width=32, temporal=temporal, lstm_hidden=16).eval()
-    apr.position_mean.copy_(torch.tensor([4.0, -2.0, 1.5]))
-    apr.position_scale.fill_(2.5)
+    apr.network.regressor.position_mean.copy_(torch.tensor([4.0, -2.0, 1.5]))
+    apr.network.regressor.position_scale.fill_(2.5)
     images = torch.rand(2, 3, 3, 32, 32)
     with torch.inference_mode():
         features = DeployedEncoder(apr)(images.flatten(0, 1)).view(2, 3, -1)

@@ -47,6 +47,28 @@ def test_frames_share_the_encoder_but_not_the_heads():
     assert not torch.allclose(p[:, 0], p[:, 2])  # three separate heads (§3.1)
 
 
+@pytest.mark.parametrize("temporal", ["none", "lstm"])
+def test_a_checkpoint_from_before_the_network_held_its_normalisation_gives_the_same_poses(temporal):
+    torch.manual_seed(0)
+    apr = APRModule(backbone="resnet18", head_width=16, temporal=temporal, lstm_hidden=8).eval()
+    apr.network.normalise.image_mean.copy_(torch.tensor([0.4, 0.5, 0.6]))
+    apr.network.regressor.position_mean.copy_(torch.tensor([4.0, -2.0, 1.5]))
+    apr.network.regressor.position_scale.fill_(2.5)
+    # The keys as the APR stage stored them before: normalisation buffers on the module, heads
+    # (and the LSTM) on the network.
+    earlier = {}
+    for key, value in apr.state_dict().items():
+        key = key.replace("network.normalise.", "").replace("network.regressor.position_", "position_")
+        earlier[key.replace("network.regressor.", "network.")] = value
+    assert "image_mean" in earlier and "network.heads.0.layers.0.weight" in earlier
+    loaded = APRModule(backbone="resnet18", head_width=16, temporal=temporal, lstm_hidden=8).eval()
+    loaded.load_state_dict(earlier, strict=True)
+    images = torch.rand(2, 3, 3, 32, 32)
+    with torch.no_grad():
+        for mine, theirs in zip(apr(images), loaded(images)):
+            torch.testing.assert_close(mine, theirs)
+
+
 def test_pretrained_googlenet_loads_from_a_local_file(tmp_path):
     reference = googlenet(weights=None, aux_logits=True, init_weights=True)
     path = tmp_path / "googlenet.pth"

@@ -4,11 +4,10 @@ Each wraps a trained stage module and applies exactly what that module's own ``f
 around its network, so that splitting the APR into encoder and heads changes no number:
 
 * :class:`DeployedEncoder`: ``(N, 3, H, W)`` centre-cropped RGB in [0, 1] → ``(N, features)`` encoder
-  features, after the APR's normalisation (its training images' ``image_mean``/``image_std``,
-  paper §3.1, or per image).
-* :class:`DeployedHeads`: the three per-position heads on cached features ``(B, 3, features)`` →
-  ``p (B, 3, 3)`` metres (``position_mean + position_scale · p``, as ``APRModule.forward``),
-  ``q (B, 3, 4)`` (w, x, y, z), unnormalised; ``at(features, i)``: position i only.
+  features, after the APR network's own normalisation (:class:`~vipr.nets.apr.ImageNormalisation`).
+* :class:`DeployedHeads`: the APR network's :class:`~vipr.nets.apr.PoseRegressor` on cached features
+  ``(B, 3, features)`` → ``p (B, 3, 3)`` metres, ``q (B, 3, 4)`` (w, x, y, z), unnormalised;
+  ``at(features, i)``: position i only.
 * :class:`DeployedRPR`: zone features ``(B, 3, 2·zones²)`` in pixels → ``Δp (B, 3, 3)`` metres in each
   pair's first camera frame, ``Δq (B, 3, 4)`` (``RPRModule.forward``, its ``input_scale``; §3.2).
 * :class:`DeployedPE`: ``PEModule.estimate(p, q, Δp, Δq)`` → ``p_t (B, 3)`` metres, ``q_t (B, 4)`` (§3.3).
@@ -21,7 +20,6 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from vipr.stages.apr import standardise_each
 
 
 class DeployedEncoder(nn.Module):
@@ -29,15 +27,11 @@ class DeployedEncoder(nn.Module):
 
     def __init__(self, apr: nn.Module):
         super().__init__()
+        self.normalise = apr.network.normalise
         self.encoder = apr.network.encoder
-        self.per_image = apr.hparams.get("normalization", "dataset") == "image"
-        self.register_buffer("image_mean", apr.image_mean.detach().clone().view(1, 3, 1, 1))
-        self.register_buffer("image_std", apr.image_std.detach().clone().view(1, 3, 1, 1))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        if self.per_image:
-            return self.encoder(standardise_each(images))
-        return self.encoder((images - self.image_mean) / self.image_std)
+        return self.encoder(self.normalise(images))
 
 
 class DeployedHeads(nn.Module):
@@ -45,41 +39,25 @@ class DeployedHeads(nn.Module):
 
     def __init__(self, apr: nn.Module):
         super().__init__()
-        # The heads (and the APR+LSTM's temporal LSTM) only, not the encoder: an exported program
-        # keeps every parameter of the module it was exported from.
-        self.temporal = apr.network.temporal
-        self.heads = apr.network.heads
-        self.register_buffer("position_mean", apr.position_mean.detach().clone())
-        self.register_buffer("position_scale", apr.position_scale.detach().clone())
+        # The regressor only, not the encoder: an exported program keeps every parameter of the
+        # module it was exported from.
+        self.regressor = apr.network.regressor
+
+    @property
+    def temporal(self) -> nn.Module | None:
+        return self.regressor.temporal
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        # AbsolutePoseNet.regress, step for step.
-        if self.temporal is not None:
-            features, _ = self.temporal(features)
-        poses = [head(features[:, index]) for index, head in enumerate(self.heads)]
-        p = torch.stack([p for p, _ in poses], dim=1)
-        q = torch.stack([q for _, q in poses], dim=1)
-        return self.position_mean + self.position_scale * p, q
+        return self.regressor(features)
 
     def at(self, features: torch.Tensor, index: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """``forward(features)`` at window position ``index`` only: ``p (B, 3)``, ``q (B, 4)``.
-
-        Each head reads its own frame's feature (or, with the temporal LSTM, its causal output
-        there), so the other heads need not run.
-        """
-        if self.temporal is not None:
-            features, _ = self.temporal(features[:, :index + 1])
-        p, q = self.heads[index](features[:, index])
-        return self.position_mean + self.position_scale * p, q
-
+        """``forward(features)`` at window position ``index`` only: ``p (B, 3)``, ``q (B, 4)``."""
+        return self.regressor.at(features, index)
 
     def frame(self, features: torch.Tensor, index: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Head ``index`` on one frame's features ``(B, F)`` (an APR without a temporal model):
         ``p (B, 3)``, ``q (B, 4)``."""
-        if self.temporal is not None:
-            raise ValueError("an APR with a temporal LSTM regresses a frame from its window, not on its own")
-        p, q = self.heads[index](features)
-        return self.position_mean + self.position_scale * p, q
+        return self.regressor.frame(features, index)
 
 
 class DeployedRPR(nn.Module):
@@ -111,16 +89,11 @@ class DeployedFrameHead(nn.Module):
 
     def __init__(self, heads: DeployedHeads, index: int):
         super().__init__()
-        if heads.temporal is not None:
-            raise ValueError("an APR with a temporal LSTM regresses a frame from its window, not on its own")
         # That head only: an exported program keeps every parameter of the module it was exported from.
-        self.head = heads.heads[index]
-        self.register_buffer("position_mean", heads.position_mean.detach().clone())
-        self.register_buffer("position_scale", heads.position_scale.detach().clone())
+        self.regressor = heads.regressor.only(index)
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        p, q = self.head(features)
-        return self.position_mean + self.position_scale * p, q
+        return self.regressor.frame(features, 0)
 
 
 class OnlinePEStep(nn.Module):

@@ -26,6 +26,7 @@ from vipr.data.records import CENTRE
 from vipr.data.settings import StageInputs
 from vipr.data.statistics import TrainingStatistics
 from vipr.nets.apr import AbsolutePoseNet, Backbone
+from vipr.stages import checkpoints
 from vipr.stages.base import NOT_HYPERPARAMETERS, AbsolutePoseStage, encoder_and_rest
 from vipr.stages.metrics import PoseEvaluation
 
@@ -91,14 +92,11 @@ class APRModule(AbsolutePoseStage):
         self.save_hyperparameters(ignore=NOT_HYPERPARAMETERS)
         self.network = AbsolutePoseNet(frames=frames, head_width=head_width, dropout=dropout, temporal=temporal,
                                        lstm_hidden=lstm_hidden, backbone=backbone,
-                                       pretrained_backbone=pretrained_backbone)
-        # Normalisation travels in the checkpoint, so later stages and test runs use exactly
-        # what training used (see vipr.data.statistics).
-        self.register_buffer("image_mean", torch.full((3,), 0.5))
-        self.register_buffer("image_std", torch.full((3,), 0.25))
-        self.register_buffer("position_mean", torch.zeros(3))
-        self.register_buffer("position_scale", torch.ones(()))
+                                       pretrained_backbone=pretrained_backbone, normalization=normalization)
+        # The network holds its normalisation, so it travels in the checkpoint and later stages
+        # and test runs use exactly what training used (see vipr.data.statistics).
         self.register_buffer("has_statistics", torch.zeros((), dtype=torch.bool))
+        self._register_load_state_dict_pre_hook(checkpoints.earlier_network_layout)
         self.evaluation = PoseEvaluation()
 
     # The window indices of the frames this network sees, centred on t.
@@ -116,10 +114,7 @@ class APRModule(AbsolutePoseStage):
         return StageInputs(image_frames=(CENTRE,) if self.per_frame else tuple(self.window_frames))
 
     def set_statistics(self, statistics: TrainingStatistics) -> None:
-        self.image_mean.copy_(torch.tensor(statistics.image_mean))
-        self.image_std.copy_(torch.tensor(statistics.image_std))
-        self.position_mean.copy_(torch.tensor(statistics.position_mean))
-        self.position_scale.fill_(statistics.position_scale)
+        self.network.set_statistics(statistics)
         self.has_statistics.fill_(True)
 
     def _take_statistics(self) -> None:
@@ -133,33 +128,19 @@ class APRModule(AbsolutePoseStage):
     def on_test_start(self) -> None:
         self._take_statistics()
 
-    def normalise(self, images: torch.Tensor) -> torch.Tensor:
-        """Images ``(..., 3, H, W)`` in [0, 1] as the encoder takes them (``normalization``)."""
-        if self.hparams.normalization == "image":
-            return standardise_each(images)
-        return (images - self.image_mean.view(3, 1, 1)) / self.image_std.view(3, 1, 1)
-
-    def positions(self, p: torch.Tensor) -> torch.Tensor:
-        """Regressed positions (relative to the training trajectory) in metres, world frame."""
-        return self.position_mean + self.position_scale * p
-
     def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(B, F, 3, H, W)`` images in [0, 1] of the network's F frames → p ``(B, F, 3)`` metres, q ``(B, F, 4)``."""
-        p, q = self.network(self.normalise(images))
-        return self.positions(p), q
+        return self.network(images)
 
     def head_poses(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Each head's pose of each single frame ``(B, 3, H, W)``: p ``(B, heads, 3)`` metres, q ``(B, heads, 4)``."""
-        features = self.network.encoder(self.normalise(images))
-        poses = [head(features) for head in self.network.heads]
-        p = torch.stack([p for p, _ in poses], dim=1)
-        return self.positions(p), torch.stack([q for _, q in poses], dim=1)
+        return self.network.head_poses(images)
 
     def _step(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """The loss, and the predicted and true poses of the frames each head answers for."""
         if self.per_frame:
             p_hat, q_hat = self.head_poses(batch["images"][:, 0])
-            heads = len(self.network.heads)
+            heads = len(self.network.regressor.heads)
             p = batch["positions"][:, CENTRE].unsqueeze(1).expand(-1, heads, -1)
             q = batch["quaternions"][:, CENTRE].unsqueeze(1).expand(-1, heads, -1)
         else:
@@ -194,7 +175,7 @@ class APRModule(AbsolutePoseStage):
                 if index == self.hparams.batchnorm_batches:
                     break
                 images = datamodule.augmentation(batch["images"].to(self.device), train=datamodule.augment)
-                self.network.encoder(self.normalise(images.flatten(0, 1)))
+                self.network.encoder(self.network.normalise(images.flatten(0, 1)))
         for norm, momentum in zip(norms, momenta):
             norm.momentum = momentum
         self.train(was_training)
@@ -208,7 +189,7 @@ class APRModule(AbsolutePoseStage):
         loss, p_hat, q_hat, p, q = self._step(batch)
         self.log(f"{prefix}/loss", loss, batch_size=len(batch["sequence"]))
         # The pose of frame t: the middle head's (the only one of PoseNet).
-        t = len(self.network.heads) // 2
+        t = len(self.network.regressor.heads) // 2
         self.evaluation.update(batch["sequence"], batch["start"] + CENTRE, p_hat[:, t], q_hat[:, t], p[:, t], q[:, t])
 
     @property
@@ -222,9 +203,3 @@ class APRModule(AbsolutePoseStage):
         """The encoder at ``backbone_learning_rate``, the heads (and LSTM) at ``learning_rate``."""
         return encoder_and_rest(self, self.network.encoder, self.hparams.backbone_learning_rate or self.hparams.learning_rate,
                                 self.hparams.learning_rate)
-
-
-def standardise_each(images: torch.Tensor) -> torch.Tensor:
-    """Each image ``(..., 3, H, W)`` less its own per-channel mean, over its own per-channel deviation."""
-    mean = images.mean(dim=(-2, -1), keepdim=True)
-    return (images - mean) / images.std(dim=(-2, -1), keepdim=True).clamp_min(1e-3)

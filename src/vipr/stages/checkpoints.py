@@ -92,6 +92,23 @@ def missing_checkpoint_message(key: str, path: str | Path, stage: str) -> str:
             f"`vipr fit --config configs/{stage}_{family}.yaml` (its run folder is {run})")
 
 
+# Where an APR's or E2E's normalisation buffers and heads moved when their networks took them in.
+_MOVED = {"image_mean": "network.normalise.image_mean", "image_std": "network.normalise.image_std",
+          "position_mean": "network.regressor.position_mean", "position_scale": "network.regressor.position_scale"}
+
+
+def earlier_network_layout(state_dict: dict, prefix: str, *_) -> None:
+    """A load-state-dict pre-hook of the APR and E2E stages: a checkpoint from before their
+    networks held the normalisation has its buffers and heads under the names they have now
+    (the same values, so the same poses)."""
+    for old in [key for key in state_dict if key.startswith(prefix)]:
+        name = old[len(prefix):]
+        if name in _MOVED:
+            state_dict[prefix + _MOVED[name]] = state_dict.pop(old)
+        elif name.startswith(("network.heads.", "network.temporal.")):
+            state_dict[prefix + "network.regressor." + name[len("network."):]] = state_dict.pop(old)
+
+
 def load_stage(path: str | Path, module_class: type, *, key: str, map_location: Any = "cpu"):
     """The trained stage stored at ``path``: a ``module_class`` LightningModule in eval mode.
 

@@ -28,7 +28,7 @@ from vipr.flow.zones import ZONES, feature_size
 from vipr.nets.apr import Backbone
 from vipr.nets.e2e import EndToEndPoseNet
 from vipr.stages import checkpoints
-from vipr.stages.apr import APRModule, standardise_each
+from vipr.stages.apr import APRModule
 from vipr.stages.base import NOT_HYPERPARAMETERS, AbsolutePoseStage, encoder_and_rest
 from vipr.stages.metrics import PoseEvaluation
 from vipr.stages.rpr import RPRModule, check_zones
@@ -89,13 +89,13 @@ class E2EModule(AbsolutePoseStage):
         self.hparams.update({name: checkpoint_widths[name] if value is None else value for name, value in given.items()})
         self.network = EndToEndPoseNet(head_width=self.hparams.head_width, dropout=self.hparams.dropout,
                                        rpr_hidden=self.hparams.rpr_hidden, rpr_layers=self.hparams.rpr_layers,
-                                       zone_features=feature_size(self.hparams.zones), backbone=self.hparams.backbone)
+                                       zone_features=feature_size(self.hparams.zones), backbone=self.hparams.backbone,
+                                       normalization=normalization)
         if self.hparams.backbone == "googlenet":
             self.network.encoder.network.transform_input = imagenet_input
-        for name, value in (("image_mean", torch.full((3,), 0.5)), ("image_std", torch.full((3,), 0.25)),
-                            ("position_mean", torch.zeros(3)), ("position_scale", torch.ones(())),
-                            ("input_scale", torch.ones(())), ("initialised", torch.zeros((), dtype=torch.bool))):
+        for name, value in (("input_scale", torch.ones(())), ("initialised", torch.zeros((), dtype=torch.bool))):
             self.register_buffer(name, value)
+        self._register_load_state_dict_pre_hook(checkpoints.earlier_network_layout)
         self.evaluation = PoseEvaluation()
 
     @property
@@ -142,20 +142,13 @@ class E2EModule(AbsolutePoseStage):
             imagenet = bool(apr.network.encoder.network.transform_input)
             self.network.encoder.network.transform_input = imagenet
             self.hparams.imagenet_input = imagenet
-        self.hparams.normalization = apr.hparams.get("normalization", "dataset")
-        for name in ("image_mean", "image_std", "position_mean", "position_scale"):
-            getattr(self, name).copy_(getattr(apr, name))
+        self.hparams.normalization = apr.network.normalise.mode
         self.input_scale.fill_(rpr.hparams.input_scale)
         self.initialised.fill_(True)
 
     def forward(self, images: torch.Tensor, zones: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(B, 3, 3, H, W)`` images in [0, 1], ``(B, 3, 2·zones²)`` zones → p ``(B, 3, 3)`` metres, q ``(B, 3, 4)``."""
-        if self.hparams.normalization == "image":
-            normalised = standardise_each(images)
-        else:
-            normalised = (images - self.image_mean.view(1, 1, 3, 1, 1)) / self.image_std.view(1, 1, 3, 1, 1)
-        p, q = self.network(normalised, zones * self.input_scale)
-        return self.position_mean + self.position_scale * p, q
+        return self.network(images, zones * self.input_scale)
 
     def _step(self, batch: dict):
         p_hat, q_hat = self(batch["images"], batch["zones"])
