@@ -58,6 +58,19 @@ def pytest_collection_modifyitems(items) -> None:
     items.sort(key=lambda item: (xdist_group_of(item) != "pipeline_run", xdist_group_of(item) not in slow))
 
 
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """One intra-op thread for a module's tests (``pytestmark = pytest.mark.usefixtures(...)``):
+    tiny models, batch-1 forwards and the renderer's many small operations slow down by an order
+    of magnitude with two threads spin-waiting on a busy 2-core machine."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="session")
 def synthetic_root(tmp_path_factory) -> Path:
     """The quickstart preset at 64×48, 40 frames per sequence (2 train sequences, 1 test)."""

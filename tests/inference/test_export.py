@@ -7,10 +7,12 @@ import json
 import pytest
 import torch
 
-from test_inference import CROP, datamodule, one_torch_thread, stages, write_stage_checkpoints  # noqa: F401 (fixtures)
+from test_inference import CROP, datamodule, stages, write_stage_checkpoints  # noqa: F401 (fixtures)
 from vipr.orchestration.cli import main
 from vipr.inference import StreamingViPR
 from vipr.inference.export import MANIFEST, NAMES, example_inputs, load_programs, stage_modules
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_exported_programs_match_the_eager_stages(datamodule, stages, tmp_path):

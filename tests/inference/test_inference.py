@@ -45,13 +45,7 @@ class NetPE(nn.Module):
         return p_t, quaternion_normalize(q_t)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """Batch-1 forwards with 2 intra-op threads stall for ~100 ms per layer when the shared cores are busy."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

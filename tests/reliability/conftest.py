@@ -1,13 +1,8 @@
 """Fixtures of the reliability suite."""
 
 import pytest
-import torch
 
 
 @pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Tiny models on a shared 2-core machine: one intra-op thread avoids spin-waiting on busy cores."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+def one_thread_for_every_test(one_torch_thread):
+    """Every reliability test on one intra-op thread (tests/conftest.py's ``one_torch_thread``)."""

@@ -35,14 +35,8 @@ SEED = 3
 TINY = {"width": 64, "height": 48, "frames": 6, "workers": 1}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """Render on one intra-op thread, as generation does: the renderer's many small operations
-    slow down by an order of magnitude with two threads on a busy 2-core machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+# Render on one intra-op thread, as generation does.
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

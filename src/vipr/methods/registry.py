@@ -138,10 +138,14 @@ def registered() -> dict[str, Method]:
     return dict(_METHODS)
 
 
+def registered_hint() -> str:
+    """What an error naming an unknown method adds: the registered ones, and how to add one's own."""
+    return f"registered: {', '.join(_METHODS)}; a method of your own: its module under the pipeline's `methods:`"
+
+
 def get(name: str) -> Method:
     if name not in _METHODS:
-        raise ConfigError(f"stage {name!r}: not a registered method (registered: {', '.join(_METHODS)}; "
-                          f"a method of your own: its module under the pipeline's `methods:`)")
+        raise ConfigError(f"stage {name!r}: not a registered method ({registered_hint()})")
     return _METHODS[name]
 
 

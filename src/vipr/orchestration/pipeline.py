@@ -20,8 +20,8 @@ Every stage runs ``vipr fit`` then ``vipr test`` into its own run folder ``<out>
 the pipeline's dataset section (written to ``<out>/dataset.yaml``) and, for the stages that build
 on others, their checkpoints; a computed method (the EKF) runs its function on their run folders.
 ``methods: [mylab.methods]`` imports modules that register methods of one's own (docs/methods.md).
-Dotted options this command does not know (``--trainer.max_epochs 2``) go to every stage. A stage is finished when its ``done.json`` is
-there (written atomically after its test); a rerun skips it. A stage with a checkpoint but no
+Dotted options this command does not know (``--trainer.max_epochs 2``) go to every stage. A stage
+is finished when its ``done.json`` is there (written atomically after its test); a rerun skips it. A stage with a checkpoint but no
 ``done.json`` was interrupted: its fit resumes from ``checkpoints/last.ckpt``. ``--redo STAGE``
 trains a stage (and the stages built on it) again. ``--seeds '[0, 1, 2]'`` runs the whole plan
 once per training seed (into ``<out>/seed-<n>``, same data) and reports mean ± sd over seeds.

@@ -22,6 +22,7 @@ import yaml
 
 from vipr.core.errors import ConfigError
 from vipr.methods import registered
+from vipr.methods.registry import registered_hint
 
 
 @dataclass
@@ -54,8 +55,8 @@ def read_plan(source) -> dict[str, StagePlan]:
     methods = registered()
     unknown = [name for name in entries if name not in methods]
     if unknown:
-        raise ConfigError(f"stage plan {path}: {', '.join(map(str, unknown))} not a registered method (registered: "
-                          f"{', '.join(methods)}; a method of your own: its module under the pipeline's `methods:`)")
+        raise ConfigError(f"stage plan {path}: {', '.join(map(str, unknown))} not a registered method "
+                          f"({registered_hint()})")
     plans = {}
     for name, method in methods.items():
         entry = entries.get(name, False)
