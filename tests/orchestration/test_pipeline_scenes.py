@@ -25,10 +25,10 @@ from vipr.orchestration.plan import read_plan
 
 CONFIGS = Path(__file__).parents[2] / "configs"
 SCENES = ("chess", "fire")
-SIZE = (160, 120)
+SIZE = (64, 48)
 # The 7-Scenes dataset section's resize and crop (256, 224), scaled down with the frames.
-SMALL = ["--dataset.short_side", "64", "--dataset.crop", "56",
-         "--dataset.flow.short_side", "64", "--dataset.flow.crop", "56"]
+SMALL = ["--dataset.short_side", "48", "--dataset.crop", "40",
+         "--dataset.flow.short_side", "48", "--dataset.flow.crop", "40"]
 
 
 def released_layout(synthetic: Path, out: Path) -> Path:

@@ -92,10 +92,10 @@ def resume_and_compare(root: Path, run: Path, tmp_path: Path, reference) -> int:
 
 
 @pytest.mark.slow
-def test_rpr_fit_killed_in_epoch_4_of_40_resumes_in_epoch_4(synthetic_root, tmp_path):
+def test_rpr_fit_killed_in_epoch_4_of_10_resumes_in_epoch_4(synthetic_root, tmp_path):
     run = tmp_path / "run"
     # SIGKILL after the first step of epoch 4 (0-based): four epochs are done and nothing ran on.
-    result = interrupt(rpr_fit(synthetic_root, run, 40), tmp_path, epoch=4, batch=0, how=signal.SIGKILL)
+    result = interrupt(rpr_fit(synthetic_root, run, 10), tmp_path, epoch=4, batch=0, how=signal.SIGKILL)
     assert result.returncode == -signal.SIGKILL
     checkpoint = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)
     killed = records(tmp_path / "interrupted.jsonl")
@@ -103,10 +103,10 @@ def test_rpr_fit_killed_in_epoch_4_of_40_resumes_in_epoch_4(synthetic_root, tmp_
     assert checkpoint["epoch"] == 3 and checkpoint["global_step"] == 4 * per_epoch
 
     overlay = callbacks_overlay(tmp_path / "resumed.yaml", ("StepRecorder", {"path": str(tmp_path / "resumed.jsonl")}))
-    assert main([*rpr_fit(synthetic_root, run, 40), "--config", str(overlay), "--ckpt_path", "last"]) == 0
+    assert main([*rpr_fit(synthetic_root, run, 10), "--config", str(overlay), "--ckpt_path", "last"]) == 0
     resumed = records(tmp_path / "resumed.jsonl")
     assert resumed[0]["epoch"] == 4 and resumed[0]["step"] == 4 * per_epoch + 1
-    assert resumed[-1]["epoch"] == 39 and resumed[-1]["step"] == 40 * per_epoch
+    assert resumed[-1]["epoch"] == 9 and resumed[-1]["step"] == 10 * per_epoch
 
 
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
@@ -149,22 +149,23 @@ def test_sigterm_during_validation_writes_a_checkpoint_and_the_run_resumes_exact
 def test_a_pipeline_killed_in_its_apr_stage_resumes_that_stage(synthetic_root, tmp_path):
     out = tmp_path / "runs"
     gate = callbacks_overlay(tmp_path / "gate.yaml", ("StepRecorder", {"path": str(tmp_path / "apr.jsonl")}),
-                             ("PauseAt", {"epoch": 2, "batch": 1, "ready": str(tmp_path / "ready"),
+                             ("PauseAt", {"epoch": 1, "batch": 1, "ready": str(tmp_path / "ready"),
                                           "go": str(tmp_path / "go")}))
-    # The shipped APR stage config; four epochs instead of ten keep the test short.
+    # The shipped APR stage config; two epochs instead of ten keep the test short: killed in the
+    # second, it resumes from the first one's end.
     config = tmp_path / "pipeline.yaml"
     config.write_text(yaml.safe_dump({
         "name": "tiny", "out": str(out), "dataset": str(CONFIGS / "datasets" / "quickstart.yaml"),
         "stages": {"apr": {"configs": [str(CONFIGS / "apr_quickstart.yaml"), str(gate)],
-                           "arguments": ["--trainer.max_epochs", "4", "--trainer.enable_progress_bar", "false"]}}}))
+                           "arguments": ["--trainer.max_epochs", "2", "--trainer.enable_progress_bar", "false"]}}}))
     process = start(["pipeline", "--config", str(config), "--dataset.root", str(synthetic_root)])
     wait_until(tmp_path / "ready", process)
     process.kill()
     process.wait(timeout=60)
     killed_in = records(tmp_path / "apr.jsonl")[-1]
-    assert killed_in["epoch"] == 2
+    assert killed_in["epoch"] == 1
     checkpoint = torch.load(out / "apr" / "checkpoints" / "last.ckpt", weights_only=True)
-    assert checkpoint["epoch"] == 1 and not (out / "apr" / "done.json").exists()
+    assert checkpoint["epoch"] == 0 and not (out / "apr" / "done.json").exists()
 
     (tmp_path / "apr.jsonl").unlink()
     rerun = subprocess.run([sys.executable, "-m", "vipr", "pipeline", "--config", str(config), "--dataset.root",
@@ -173,5 +174,5 @@ def test_a_pipeline_killed_in_its_apr_stage_resumes_that_stage(synthetic_root, t
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     assert "apr: resumed and tested" in rerun.stdout
     resumed = records(tmp_path / "apr.jsonl")
-    assert resumed[0]["epoch"] == 2 and resumed[0]["step"] == checkpoint["global_step"] + 1
-    assert resumed[-1]["epoch"] == 3 and (out / "apr" / "done.json").is_file()
+    assert resumed[0]["epoch"] == 1 and resumed[0]["step"] == checkpoint["global_step"] + 1
+    assert resumed[-1]["epoch"] == 1 and (out / "apr" / "done.json").is_file()

@@ -64,6 +64,35 @@ def test_trajectories_are_drawn_in_the_plane_they_spread_in():
         trajectory_plane(floor, "xw")
 
 
+def test_a_report_of_many_sequences_draws_the_first_eight_in_rows_of_four(tmp_path):
+    # A rig's report has dozens of test sequences (industry1: 64); one panel each made figures
+    # tens of thousands of pixels long that took half a minute to write.
+    import cv2
+    import torch
+
+    from vipr.runs.artifacts import MethodRun
+    from vipr.runs.plots import MOST_PANELS, plot
+
+    frames = torch.arange(5, dtype=torch.float64)
+    positions = torch.stack([frames, 0.5 * frames, torch.full_like(frames, 1.7)], dim=1)
+    quaternions = torch.tensor([[1.0, 0.0, 0.0, 0.0]] * 5, dtype=torch.float64)
+    names = [f"run-{index:02d}" for index in range(20)]
+    truth = {name: (positions, quaternions, None) for name in names}
+    rows = {name: {frame: torch.cat([positions[frame] + 0.1, quaternions[frame]]) for frame in range(5)}
+            for name in names}
+    written = plot([MethodRun("apr", tmp_path, {}, rows)], truth, tmp_path)
+    sizes = {path.name: cv2.imread(str(path)).shape[:2] for path in written}
+    (tmp_path / "few").mkdir()
+    few = plot([MethodRun("apr", tmp_path / "few", {}, {name: rows[name] for name in names[:4]})],
+               {name: truth[name] for name in names[:4]}, tmp_path / "few")
+    one_row = {path.name: cv2.imread(str(path)).shape[:2] for path in few}
+    assert MOST_PANELS == 8
+    # Eight panels four to a row: as wide as four and twice as high; eight error rows, not twenty.
+    assert abs(sizes["trajectories.png"][1] - one_row["trajectories.png"][1]) < 60
+    assert 1.7 < sizes["trajectories.png"][0] / one_row["trajectories.png"][0] < 2.3
+    assert 1.6 < sizes["error_over_time.png"][0] / one_row["error_over_time.png"][0] < 2.3
+
+
 def test_recall_thresholds_are_checked_and_computed_from_the_frame_errors():
     import torch
 

@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 import lightning.pytorch
+import yaml
 from jsonargparse import set_parsing_settings
 from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
 from lightning.pytorch import LightningDataModule, LightningModule
@@ -67,7 +68,8 @@ class RunFolderSaveConfig(SaveConfigCallback):
                 self.parser.save(config, str(path), skip_none=False, overwrite=True, multifile=True)
             else:
                 # Atomic: a full disk leaves the previous config.yaml, and names the file (DiskFull).
-                atomic_write_text(path, self.parser.dump(config, skip_none=False))
+                # Validated when parsed (see ViprCLI._dump_config).
+                atomic_write_text(path, self.parser.dump(config, skip_none=False, skip_validation=True))
         self.already_saved = True
 
 
@@ -110,6 +112,18 @@ class ViprCLI(LightningCLI):
         # Every value in its range before anything is seeded or built (vipr.orchestration.ranges).
         subcommand = self.config.get("subcommand")
         check_options(self.config[subcommand] if subcommand else self.config)
+
+    def _dump_config(self) -> None:
+        # Lightning's, which the model's and data module's hyperparameters are read from, without
+        # validating the config again: it was validated when parsed, and validating it anew for
+        # each dump was a fifth of a short command's start-up.
+        if hasattr(self, "config_dump"):
+            return
+        dumped = self.parser.dump(self.config, skip_link_targets=False, skip_none=False, format="yaml",
+                                  skip_validation=True)
+        self.config_dump = yaml.safe_load(dumped)
+        if "subcommand" in self.config:
+            self.config_dump = self.config_dump[self.config.subcommand]
 
     def before_instantiate_classes(self) -> None:
         link_zones(self.config[self.subcommand] if self.subcommand else self.config)

@@ -17,6 +17,19 @@ from vipr.core.geometry import orientation_error_deg, position_error, relative_p
 from vipr.runs.artifacts import MethodRun
 from vipr.methods import label
 
+# The most test sequences one figure draws, four to a row: a multi-camera rig's report has dozens
+# (industry1: 8 runs × 8 cameras), and a figure of 64 panels is neither readable nor quick to
+# write. report.md and report.json keep every sequence's numbers.
+MOST_PANELS = 8
+COLUMNS = 4
+
+
+def drawn(sequences: list[str]) -> tuple[list[str], str]:
+    """The sequences a figure draws (the first MOST_PANELS, in order) and a caption saying how many
+    of how many, empty when it draws them all."""
+    shown = sequences[:MOST_PANELS]
+    more = len(sequences) - len(shown)
+    return shown, (f"{len(shown)} of {len(sequences)} test sequences (report.md: every one)" if more else "")
 
 
 def _save(figure, path: Path) -> None:
@@ -58,10 +71,14 @@ def trajectory_plane(positions: torch.Tensor, plane: str = "auto") -> tuple[int,
 def plot_trajectories(absolute: dict[str, MethodRun], truth: dict, sequences: list[str], path: Path,
                       plane: str = "auto") -> Path:
     """Ground truth, APR-only, the online PE and ViPR (paper) in the plane of the trajectory (the paper's Fig. 4),
-    or in ``plane`` (:func:`trajectory_plane`)."""
+    or in ``plane`` (:func:`trajectory_plane`); at most MOST_PANELS sequences, COLUMNS to a row."""
     plt = _pyplot()
-    figure, axes = plt.subplots(1, len(sequences), figsize=(5.5 * len(sequences), 4.5), squeeze=False)
-    for axis, sequence in zip(axes[0], sequences):
+    sequences, caption = drawn(sequences)
+    rows, columns = -(-len(sequences) // COLUMNS), min(len(sequences), COLUMNS)
+    figure, axes = plt.subplots(rows, columns, figsize=(5.5 * columns, 4.5 * rows), squeeze=False)
+    for axis in axes.flat[len(sequences):]:
+        axis.set_visible(False)
+    for axis, sequence in zip(axes.flat, sequences):
         positions = truth[sequence][0]
         a, b = trajectory_plane(positions, plane)
         axis.plot(positions[:, a], positions[:, b], "k-", linewidth=2, label="ground truth")
@@ -76,6 +93,8 @@ def plot_trajectories(absolute: dict[str, MethodRun], truth: dict, sequences: li
         axis.set_ylabel(f"{'xyz'[b]} (m)")
         axis.set_aspect("equal", adjustable="datalim")
         axis.legend(fontsize=8)
+    if caption:
+        figure.suptitle(caption, fontsize=9)
     _save(figure, path)
     plt.close(figure)
     return path
@@ -111,8 +130,10 @@ def plot_error_cdf(absolute: dict[str, MethodRun], truth: dict, path: Path) -> P
 
 
 def plot_error_over_time(absolute: dict[str, MethodRun], truth: dict, sequences: list[str], path: Path) -> Path:
-    """Position error per frame of APR-only, the online PE and the EKF (lag 1) along each test sequence."""
+    """Position error per frame of APR-only, the online PE and the EKF (lag 1) along each test sequence
+    (at most MOST_PANELS of them)."""
     plt = _pyplot()
+    sequences, caption = drawn(sequences)
     figure, axes = plt.subplots(len(sequences), 1, figsize=(9, 2.8 * len(sequences)), squeeze=False)
     for axis, sequence in zip(axes[:, 0], sequences):
         for method, style in (("apr", "C0-"), ("pe_online", "C3-"), ("fusion_ekf", "C2-")):
@@ -124,6 +145,8 @@ def plot_error_over_time(absolute: dict[str, MethodRun], truth: dict, sequences:
         axis.grid(True, alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     axes[-1, 0].set_xlabel("frame")
+    if caption:
+        figure.suptitle(caption, fontsize=9)
     _save(figure, path)
     plt.close(figure)
     return path
