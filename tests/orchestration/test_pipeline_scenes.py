@@ -1,8 +1,8 @@
 """`vipr pipeline --config configs/7scenes.yaml`: one model per scene, a report with a row per scene.
 
 The data is the tiny synthetic warehouse rewritten in the released 7-Scenes layout: two scene
-folders, colour frames in the released 4:3 shape (at 160×120 rather than 640×480, and the
-pipeline's 256/224 resize and crop scaled to 64/56 with them, so that the sixteen runs stay
+folders, colour frames in the released 4:3 shape (at 64×48 rather than 640×480, and the
+pipeline's 256/224 resize and crop scaled to 48/40 with them, so that the sixteen runs stay
 small), no intrinsics file, comment lines in the split files and the released 65535 depth holes. The APR's ImageNet GoogLeNet comes through torchvision's weight enum
 from the torch hub cache tests/conftest.py pre-seeds.
 """

@@ -21,7 +21,8 @@ Outputs (in ``--out``):
   ``camera_rows`` of each method in report.json: the mean of the sequences' medians).
 * ``trajectories.png`` (the paper's Fig. 4: ground truth, APR and ViPR from above),
   ``rpr_displacements.png`` (Fig. 5: the RPR's displacements per axis against the truth),
-  ``error_cdf.png`` (position error CDFs of every method).
+  ``error_cdf.png`` (position error CDFs of every method), ``error_over_time.png``; the
+  per-sequence figures draw at most :data:`vipr.runs.plots.MOST_PANELS` sequences.
 * with several training seeds (``vipr pipeline --seeds``, :func:`seed_report`): one report per
   seed in ``seed-<n>/`` and, in ``--out``, per method the mean and standard deviation over seeds
   of the median errors, ViPR's improvement over APR-only per seed and how many seeds improved.
