@@ -7,6 +7,7 @@ Plots are written atomically as PNG (matplotlib's Agg backend, no display needed
 from __future__ import annotations
 
 import io
+import math
 from pathlib import Path
 
 import torch
@@ -74,7 +75,7 @@ def plot_trajectories(absolute: dict[str, MethodRun], truth: dict, sequences: li
     or in ``plane`` (:func:`trajectory_plane`); at most MOST_PANELS sequences, COLUMNS to a row."""
     plt = _pyplot()
     sequences, caption = drawn(sequences)
-    rows, columns = -(-len(sequences) // COLUMNS), min(len(sequences), COLUMNS)
+    rows, columns = math.ceil(len(sequences) / COLUMNS), min(len(sequences), COLUMNS)
     figure, axes = plt.subplots(rows, columns, figsize=(5.5 * columns, 4.5 * rows), squeeze=False)
     for axis in axes.flat[len(sequences):]:
         axis.set_visible(False)

@@ -231,7 +231,7 @@ class OnlinePEModule(AbsolutePoseStage):
             self._validation_nees.append(nees(errors.flatten(0, 1), raw.flatten(0, 1)).view(length, 2))
             covariance = raw
         else:
-            covariance = raw * self.variance_calibration.view(2, 1, 1)
+            covariance = self.calibrated(raw)
         self.evaluation.update(batch["sequence"] * length, frames[0], p[0], q[0], p_true, q_true, covariance)
 
     def on_validation_epoch_start(self) -> None:
@@ -254,10 +254,14 @@ class OnlinePEModule(AbsolutePoseStage):
         """One frame as :meth:`OnlineFusionNet.step`, with the covariance calibrated:
         ``(state, p, q, covariance (B, 2, 3, 3))``."""
         state, p, q, log_variance = self.network.step(state, z_p, z_q, dp, dq)
-        return state, p, q, pose_covariance(log_variance, state[2], self.apr_hypothesis) * self.variance_calibration.view(2, 1, 1)
+        return state, p, q, self.calibrated(pose_covariance(log_variance, state[2], self.apr_hypothesis))
 
     def start_covariance(self, batch: int) -> torch.Tensor:
         """``(batch, 2, 3, 3)``: the calibrated covariance of a stream's first pose with lookahead 0
         (the APR's alone, no APR error known yet)."""
         log_variance = self.network.start_log_variance(batch)
-        return pose_covariance(log_variance, torch.zeros_like(log_variance), self.apr_hypothesis) * self.variance_calibration.view(2, 1, 1)
+        return self.calibrated(pose_covariance(log_variance, torch.zeros_like(log_variance), self.apr_hypothesis))
+
+    def calibrated(self, covariance: torch.Tensor) -> torch.Tensor:
+        """``(*, 2, 3, 3)`` covariances scaled by the validation's factor per block (module docstring)."""
+        return covariance * self.variance_calibration.view(2, 1, 1)
