@@ -23,9 +23,7 @@ from __future__ import annotations
 import os
 from pathlib import Path, PurePosixPath
 
-import torch
-
-from vipr.data.fields import check_frame_count, natural_key, parse_number, read_text, unit_quaternion
+from vipr.data.fields import natural_key, parse_number, parsed_sequence, read_text, unit_quaternion
 from vipr.data.layout import Split, split_file_scenes
 from vipr.data.records import Sequence
 from vipr.core.errors import DataError
@@ -119,18 +117,10 @@ def _read_scene(scene: str, folder: Path, split: Split) -> list[Sequence]:
     sequences = []
     for sequence_folder in sorted(rows, key=natural_key):
         frames = sorted(rows[sequence_folder], key=lambda row: natural_key(row[0]))
-        name = f"{scene}/{sequence_folder}"
-        check_frame_count(name, len(frames), path)
-        sequences.append(
-            Sequence(
-                name=name,
-                scene=scene,
-                camera=CAMERA,
-                images=tuple(folder / sequence_folder / frame for frame, _, _ in frames),
-                positions=torch.tensor([position for _, position, _ in frames], dtype=torch.float64),
-                quaternions=torch.tensor([quaternion for _, _, quaternion in frames], dtype=torch.float64),
-            )
-        )
+        sequences.append(parsed_sequence(
+            path, f"{scene}/{sequence_folder}", scene=scene, camera=CAMERA,
+            images=[folder / sequence_folder / frame for frame, _, _ in frames],
+            positions=[position for _, position, _ in frames], quaternions=[quaternion for _, _, quaternion in frames]))
     return sequences
 
 

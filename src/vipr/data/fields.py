@@ -12,8 +12,10 @@ import math
 import re
 from pathlib import Path
 
+import torch
+
 from vipr.core.errors import DataError
-from vipr.data.records import WINDOW_SIZE
+from vipr.data.records import WINDOW_SIZE, Sequence
 
 # Quaternions in label files are written with a few decimals; a norm further than this from 1
 # means the row is not a unit quaternion at all (a wrong column, a misread order, a typo).
@@ -82,6 +84,21 @@ def check_frame_count(name: str, count: int, source: Path) -> None:
             f"{source}: sequence {name} has {count} frame{'s' if count != 1 else ''}, expected at "
             f"least {WINDOW_SIZE} to form one window of {WINDOW_SIZE} consecutive frames"
         )
+
+
+def parsed_sequence(source: Path, name: str, *, images: list[Path], positions: list, quaternions: list,
+                    timestamps: list[float] | None = None, **fields) -> Sequence:
+    """The :class:`~vipr.data.records.Sequence` a reader parsed from ``source``: N images, N
+    ``(x, y, z)`` and N ``(w, x, y, z)`` as lists (float64 tensors here), N timestamps in seconds
+    or None; ``fields`` are the rest (scene, camera, intrinsics). DataError naming ``source``
+    when there are too few frames for one window."""
+    check_frame_count(name, len(images), source)
+
+    def column(values: list) -> torch.Tensor:
+        return torch.tensor(values, dtype=torch.float64)
+
+    return Sequence(name=name, images=tuple(images), positions=column(positions), quaternions=column(quaternions),
+                    timestamps=None if timestamps is None else column(timestamps), **fields)
 
 
 def natural_key(name: str) -> list:

@@ -31,19 +31,9 @@ import csv
 import os
 from pathlib import Path
 
-import torch
-
 from vipr.core.errors import DataError
-from vipr.data.fields import check_frame_count, natural_key, parse_number, unit_quaternion
-from vipr.data.layout import (
-    SEQUENCE_SPLIT_FILES,
-    Split,
-    check_root,
-    check_split,
-    holds_sequences,
-    scene_folders,
-    split_sequence_folders,
-)
+from vipr.data.fields import natural_key, parse_number, parsed_sequence, unit_quaternion
+from vipr.data.layout import SEQUENCE_SPLIT_FILES, Split, sequence_folder_scenes
 from vipr.data.records import Sequence
 
 __all__ = ["read_industry_csv", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "SPLIT_FILES"]
@@ -71,22 +61,11 @@ def read_industry_csv(root: str | Path, split: Split, scenes: list[str] | None =
         ``(N, 4)`` camera-to-world quaternions (w, x, y, z), w >= 0, float64, and ``(N,)``
         timestamps where the file has them.
     """
-    root = check_root(root)
-    check_split(split)
-    folders = scene_folders(root, scenes, _is_scene, expected=f"<sequence>/{POSES_FILE} folders")
     sequences = []
-    for scene, folder in folders:
-        for sequence_folder in _sequence_folders(folder, split):
+    for scene, _, sequence_folders in sequence_folder_scenes(root, split, scenes, POSES_FILE):
+        for sequence_folder in sequence_folders:
             sequences.extend(_read_recording(scene, sequence_folder))
     return sequences
-
-
-def _is_scene(folder: Path) -> bool:
-    return holds_sequences(folder, POSES_FILE)
-
-
-def _sequence_folders(folder: Path, split: Split) -> list[Path]:
-    return split_sequence_folders(folder, split, POSES_FILE)
 
 
 def _read_recording(scene: str, folder: Path) -> list[Sequence]:
@@ -125,22 +104,10 @@ def _read_recording(scene: str, folder: Path) -> list[Sequence]:
             # sorted() is stable: rows with equal timestamps keep their file order.
             frames = sorted(frames, key=lambda row: row["timestamp"])
         name = f"{scene}/{folder.name}/{camera}" if "camera" in columns else f"{scene}/{folder.name}"
-        check_frame_count(name, len(frames), csv_path)
-        sequences.append(
-            Sequence(
-                name=name,
-                scene=scene,
-                camera=camera,
-                images=tuple(images_folder / row["image"] for row in frames),
-                positions=torch.tensor([row["position"] for row in frames], dtype=torch.float64),
-                quaternions=torch.tensor([row["quaternion"] for row in frames], dtype=torch.float64),
-                timestamps=(
-                    torch.tensor([row["timestamp"] for row in frames], dtype=torch.float64)
-                    if "timestamp" in columns
-                    else None
-                ),
-            )
-        )
+        sequences.append(parsed_sequence(
+            csv_path, name, scene=scene, camera=camera, images=[images_folder / row["image"] for row in frames],
+            positions=[row["position"] for row in frames], quaternions=[row["quaternion"] for row in frames],
+            timestamps=[row["timestamp"] for row in frames] if "timestamp" in columns else None))
     return sequences
 
 

@@ -94,6 +94,17 @@ def holds_sequences(folder: Path, marker: str) -> bool:
     )
 
 
+def sequence_folder_scenes(root: str | Path, split: str, scenes: list[str] | None,
+                           marker: str) -> list[tuple[str, Path, list[Path]]]:
+    """The checked root's scenes of a folder-per-sequence layout (CSV, TUM), each as
+    ``(scene name, folder, the split's sequence folders)``; a sequence folder holds ``marker``."""
+    root = check_root(root)
+    check_split(split)
+    pairs = scene_folders(root, scenes, lambda folder: holds_sequences(folder, marker),
+                          expected=f"<sequence>/{marker} folders")
+    return [(scene, folder, split_sequence_folders(folder, split, marker)) for scene, folder in pairs]
+
+
 def split_sequence_folders(folder: Path, split: Split, marker: str) -> list[Path]:
     """The sequence folders of ``split`` under one dataset folder of a folder-per-sequence layout.
 

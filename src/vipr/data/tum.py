@@ -60,20 +60,11 @@ import re
 from decimal import Decimal
 from pathlib import Path
 
-import torch
 import yaml
 
 from vipr.core.errors import DataError
-from vipr.data.fields import check_frame_count, natural_key, parse_number, read_text, unit_quaternion
-from vipr.data.layout import (
-    SEQUENCE_SPLIT_FILES,
-    Split,
-    check_root,
-    check_split,
-    holds_sequences,
-    scene_folders,
-    split_sequence_folders,
-)
+from vipr.data.fields import natural_key, parse_number, parsed_sequence, read_text, unit_quaternion
+from vipr.data.layout import SEQUENCE_SPLIT_FILES, Split, sequence_folder_scenes
 from vipr.core.camera import Intrinsics
 from vipr.data.records import Sequence
 
@@ -112,15 +103,12 @@ def read_tum(root: str | Path, split: Split, scenes: list[str] | None = None) ->
         camera-to-world quaternions (w, x, y, z), w >= 0, and ``(N,)`` image timestamps in
         seconds, all float64.
     """
-    root = check_root(root)
-    check_split(split)
-    folders = scene_folders(root, scenes, _is_scene, expected=f"<sequence>/{TRAJECTORY_FILE} folders")
     sequences = []
-    for scene, folder in folders:
+    for scene, folder, sequence_folders in sequence_folder_scenes(root, split, scenes, TRAJECTORY_FILE):
         tolerance_ns = _read_tolerance(folder / SETTINGS_FILE)
         intrinsics_path = folder / INTRINSICS_FILE
         intrinsics = Intrinsics.from_json(intrinsics_path) if intrinsics_path.is_file() else None
-        for sequence_folder in _sequence_folders(folder, split):
+        for sequence_folder in sequence_folders:
             sequences.append(_read_sequence(scene, sequence_folder, tolerance_ns, intrinsics))
     return sequences
 
@@ -210,14 +198,6 @@ def _read_tolerance(path: Path) -> int:
     return round(tolerance * _NS_PER_S)
 
 
-def _is_scene(folder: Path) -> bool:
-    return holds_sequences(folder, TRAJECTORY_FILE)
-
-
-def _sequence_folders(folder: Path, split: Split) -> list[Path]:
-    return split_sequence_folders(folder, split, TRAJECTORY_FILE)
-
-
 def _read_images(folder: Path) -> list[tuple[int, Path]]:
     """The ``(timestamp ns, path)`` of every image in ``folder``, in time order; one DataError for all bad names."""
     # One listing per sequence: no stat per image.
@@ -300,15 +280,7 @@ def _read_sequence(scene: str, folder: Path, tolerance_ns: int, intrinsics: Intr
         logger.info("%s: left out %d image(s) before the first pose and %d after the last of %s",
                     images_folder, before, after, trajectory_path)
 
-    name = f"{scene}/{folder.name}"
-    check_frame_count(name, len(frames), trajectory_path)
-    return Sequence(
-        name=name,
-        scene=scene,
-        camera=CAMERA,
-        images=tuple(image for _, image, _ in frames),
-        positions=torch.tensor([pose[2] for _, _, pose in frames], dtype=torch.float64),
-        quaternions=torch.tensor([pose[3] for _, _, pose in frames], dtype=torch.float64),
-        timestamps=torch.tensor([stamp / _NS_PER_S for stamp, _, _ in frames], dtype=torch.float64),
-        intrinsics=intrinsics,
-    )
+    return parsed_sequence(
+        trajectory_path, f"{scene}/{folder.name}", scene=scene, camera=CAMERA, intrinsics=intrinsics,
+        images=[image for _, image, _ in frames], positions=[pose[2] for _, _, pose in frames],
+        quaternions=[pose[3] for _, _, pose in frames], timestamps=[stamp / _NS_PER_S for stamp, _, _ in frames])

@@ -37,7 +37,7 @@ class StreamingOnlinePE(StreamingViPR):
     pe_stage = STAGE
 
     def __init__(self, apr, rpr, pe, settings, **kwargs):
-        if getattr(apr.hparams, "temporal", "none") != "none":
+        if not apr.per_frame:
             raise ConfigError("the online PE needs an APR that regresses each frame on its own (model.temporal: none)")
         super().__init__(apr, rpr, pe, settings, **kwargs)
         self.online = pe

@@ -104,8 +104,8 @@ class StreamingViPR:
 
     def __init__(self, apr, rpr, pe, settings: InputSettings, *, device: str | torch.device = "cpu",
                  flow_backend: FlowBackend | None = None, overlap: bool = True):
-        if getattr(apr.hparams, "frames", 3) != 3:
-            raise ConfigError(f"ViPR needs the 3-frame APR (t-1, t, t+1), got an APR with frames={apr.hparams.frames}")
+        if apr.network.frames != 3:
+            raise ConfigError(f"ViPR needs the 3-frame APR (t-1, t, t+1), got an APR with frames={apr.network.frames}")
         self.device = torch.device(device)
         self.settings = settings
         self.modules = (apr, rpr, pe)  # the stage modules, e.g. for vipr.inference.window

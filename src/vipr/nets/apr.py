@@ -215,15 +215,22 @@ class AbsolutePoseNet(nn.Module):
     thing.
 
     Args:
-        frames: T, the frames per sample (3 for the APR: t-1, t, t+1; 1 for PoseNet).
+        frames: T, the frames per sample, centred on t: 3 for the APR (t-1, t, t+1), 1 for
+            PoseNet (t).
         head_width: units of each frame's dense layer (paper: 2048).
         dropout: dropout before each head's output layer.
-        temporal: ``"none"`` (independent frames, the paper's APR) or ``"lstm"`` (an LSTM over
-            the T features before the heads, the paper's APR+LSTM baseline).
+        temporal: ``none`` (independent frames, the paper's APR) or ``lstm`` (an LSTM over the T
+            features before the heads, the paper's APR+LSTM baseline).
         lstm_hidden: hidden units of that LSTM.
-        backbone: the encoder network (:class:`Encoder`).
-        pretrained_backbone: ``imagenet``, a local path of its ImageNet weights, or None for random init.
-        normalization: the images' (:class:`ImageNormalisation`).
+        backbone: the image encoder (:class:`Encoder`), ``googlenet`` (the paper's) or a lighter
+            torchvision network for a CPU (``resnet18``, ``resnet34``, ``mobilenet_v3_small``).
+        pretrained_backbone: ``imagenet`` (torchvision's ImageNet weights of the backbone by
+            name, from the torch hub cache under ``TORCH_HOME``, downloaded once), a local path to
+            such a file (``googlenet-*.pth``), or None to train from scratch.
+        normalization: ``dataset`` subtracts the training images' per-channel mean and divides by
+            their deviation (paper §3); ``image`` standardises each image by its own, which
+            cancels a global change of gain or colour temperature between recordings
+            (:class:`ImageNormalisation`).
     """
 
     def __init__(

@@ -14,8 +14,6 @@ t-1, t, t+1 (``forward``). The APR+LSTM mixes its frames and trains on windows.
 
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
 from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import nn
@@ -25,7 +23,7 @@ from vipr.core.geometry import pose_loss
 from vipr.data.records import CENTRE
 from vipr.data.settings import StageInputs
 from vipr.data.statistics import TrainingStatistics
-from vipr.nets.apr import AbsolutePoseNet, Backbone
+from vipr.nets.apr import AbsolutePoseNet
 from vipr.stages import checkpoints
 from vipr.stages.base import NOT_HYPERPARAMETERS, AbsolutePoseStage, encoder_and_rest
 from vipr.stages.metrics import PoseEvaluation
@@ -37,19 +35,10 @@ class APRModule(AbsolutePoseStage):
     """Absolute pose regression on frames t-1, t, t+1 (or t alone for PoseNet).
 
     Args:
-        frames: frames per sample, centred on t: 3 (t-1, t, t+1) or 1 (t, PoseNet).
-        head_width: units of each frame's dense head (paper: 2048).
-        dropout: dropout in the heads.
-        temporal: ``none`` (the paper's APR) or ``lstm`` (the APR+LSTM baseline).
-        lstm_hidden: hidden units of that LSTM.
-        backbone: the image encoder, ``googlenet`` (the paper's) or a lighter torchvision network
-            for a CPU (``resnet18``, ``resnet34``, ``mobilenet_v3_small``).
-        pretrained_backbone: ``imagenet`` (torchvision's ImageNet weights of the backbone by
-            name, from the torch hub cache under ``TORCH_HOME``, downloaded once), a local path to
-            such a file (``googlenet-*.pth``), or None to train from scratch.
-        normalization: ``dataset`` subtracts the training images' per-channel mean and divides by
-            their deviation (paper §3); ``image`` standardises each image by its own, which
-            cancels a global change of gain or colour temperature between recordings.
+        network: the arguments of :class:`~vipr.nets.apr.AbsolutePoseNet` (``frames``,
+            ``head_width``, ``dropout``, ``temporal``, ``lstm_hidden``, ``backbone``,
+            ``pretrained_backbone``, ``normalization``), given beside the stage's own
+            (``model.frames``); the network's docstring is their one description.
         alpha, beta: loss weights α₁, β₁ of ``α‖p̂−p‖₂ + β‖q̂−q/‖q‖‖₂`` (paper: 1 and 30).
         learning_rate: of the heads (and the LSTM).
         backbone_learning_rate: of the GoogLeNet encoder; None for ``learning_rate`` (a smaller
@@ -64,14 +53,6 @@ class APRModule(AbsolutePoseStage):
 
     def __init__(
         self,
-        frames: int = 3,
-        head_width: int = 2048,
-        dropout: float = 0.5,
-        temporal: Literal["none", "lstm"] = "none",
-        lstm_hidden: int = 256,
-        backbone: Backbone = "googlenet",
-        pretrained_backbone: str | None = None,
-        normalization: Literal["dataset", "image"] = "dataset",
         alpha: float = 1.0,
         beta: float = 30.0,
         learning_rate: float = 1e-4,
@@ -79,20 +60,20 @@ class APRModule(AbsolutePoseStage):
         batchnorm_batches: int = 8,
         optimizer: OptimizerCallable = torch.optim.Adam,
         lr_scheduler: LRSchedulerCallable | None = None,
+        **network,
     ):
         super().__init__(optimizer, lr_scheduler)
-        if frames not in (1, 3):
-            raise ConfigError(f"model.frames must be 1 (PoseNet) or 3 (APR), got {frames}")
-        if pretrained_backbone is None and backbone_learning_rate is not None and backbone_learning_rate < learning_rate:
+        # ``network.get`` without a default: jsonargparse reads the network's own default and type.
+        if network.get("frames") not in (None, 1, 3):
+            raise ConfigError(f"model.frames must be 1 (PoseNet) or 3 (APR), got {network['frames']}")
+        if network.get("pretrained_backbone") is None and backbone_learning_rate is not None and backbone_learning_rate < learning_rate:
             # A slower encoder suits ImageNet weights; a random one at that rate barely moves.
             raise ConfigError(f"model.backbone_learning_rate {backbone_learning_rate:g} is below model.learning_rate "
                               f"{learning_rate:g} for an encoder trained from scratch (no model.pretrained_backbone): "
                               "give --model.pretrained_backbone imagenet (or a weights file), or drop "
                               "backbone_learning_rate")
         self.save_hyperparameters(ignore=NOT_HYPERPARAMETERS)
-        self.network = AbsolutePoseNet(frames=frames, head_width=head_width, dropout=dropout, temporal=temporal,
-                                       lstm_hidden=lstm_hidden, backbone=backbone,
-                                       pretrained_backbone=pretrained_backbone, normalization=normalization)
+        self.network = AbsolutePoseNet(**network)
         # The network holds its normalisation, so it travels in the checkpoint and later stages
         # and test runs use exactly what training used (see vipr.data.statistics).
         self.register_buffer("has_statistics", torch.zeros((), dtype=torch.bool))
@@ -102,12 +83,12 @@ class APRModule(AbsolutePoseStage):
     # The window indices of the frames this network sees, centred on t.
     @property
     def window_frames(self) -> list[int]:
-        return [CENTRE] if self.hparams.frames == 1 else [CENTRE - 1, CENTRE, CENTRE + 1]
+        return [CENTRE] if self.network.frames == 1 else [CENTRE - 1, CENTRE, CENTRE + 1]
 
     @property
     def per_frame(self) -> bool:
         """Whether the stage trains and evaluates on single frames (independent heads, see the module docstring)."""
-        return self.hparams.temporal == "none"
+        return self.network.regressor.temporal is None
 
     @property
     def inputs(self) -> StageInputs:
@@ -195,9 +176,9 @@ class APRModule(AbsolutePoseStage):
     @property
     def method(self) -> str:
         """The method's name in reports: ``posenet``, ``apr`` or ``apr_lstm`` (Table 1)."""
-        if self.hparams.frames == 1:
+        if self.network.frames == 1:
             return "posenet"
-        return "apr_lstm" if self.hparams.temporal == "lstm" else "apr"
+        return "apr" if self.per_frame else "apr_lstm"
 
     def parameter_groups(self) -> list[dict]:
         """The encoder at ``backbone_learning_rate``, the heads (and LSTM) at ``learning_rate``."""

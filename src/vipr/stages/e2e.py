@@ -129,7 +129,7 @@ class E2EModule(AbsolutePoseStage):
             return
         apr = checkpoints.load_stage(self._checkpoint("apr"), APRModule, key="model.apr_checkpoint")
         rpr = checkpoints.load_stage(self._checkpoint("rpr"), RPRModule, key="model.rpr_checkpoint")
-        if apr.hparams.frames != 3 or apr.hparams.temporal != "none":
+        if apr.network.frames != 3 or not apr.per_frame:
             raise ConfigError(f"model.apr_checkpoint {self.hparams.apr_checkpoint}: the E2E variant starts from "
                               "the 3-frame APR without LSTM")
         theirs = widths_of(apr.hparams, rpr.hparams)

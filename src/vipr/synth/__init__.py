@@ -89,8 +89,9 @@ def synth(
             frames cover less of the path.
         overwrite: replace an existing non-empty ``out``.
         progress: show a progress bar.
-        workers: rendering processes (default: one per CPU core, at most 2; 1 renders in the
-            calling process). The files do not depend on it.
+        workers: rendering processes (default: one per CPU core, at most 2, for a dataset big
+            enough to repay their start-up, else 1; 1 renders in the calling process). The
+            files do not depend on it.
 
     Returns:
         The absolute path of ``out``.

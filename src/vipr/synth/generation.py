@@ -210,13 +210,20 @@ def _sequences_json(renderer: _Renderer) -> dict:
     return sequences
 
 
+#: Frames (every camera's) from which ``workers=None`` starts a pool: each worker process imports
+#: torch and builds the scene before its first frame, which costs more than a few dozen frames
+#: take to render in this process.
+POOL_MIN_FRAMES = 200
+
+
 def generate(preset: Preset, out: str | Path, *, seed: int = 0, overwrite: bool = False,
              progress: bool = True, workers: int | None = None) -> Path:
     """Write the dataset ``preset`` describes to ``out`` (see :func:`vipr.synth.synth`).
 
     Args:
-        workers: rendering processes; None uses up to 2 (one per CPU core), 1 renders in this
-            process. The files are the same whatever the number.
+        workers: rendering processes; None uses up to 2 (one per CPU core) for at least
+            :data:`POOL_MIN_FRAMES` frames, else 1; 1 renders in this process. The
+            files are the same whatever the number.
 
     Returns:
         The absolute path of ``out``.
@@ -224,8 +231,6 @@ def generate(preset: Preset, out: str | Path, *, seed: int = 0, overwrite: bool 
     problems = preset.problems()
     if problems:
         raise ViprError(f"preset {preset.name!r}: " + "; ".join(problems))
-    if workers is None:
-        workers = min(2, os.cpu_count() or 1)
     out = Path(out).absolute()
     with atomic_folder(out, overwrite) as root:
         scene_folder = root / preset.scene.name
@@ -233,6 +238,8 @@ def generate(preset: Preset, out: str | Path, *, seed: int = 0, overwrite: bool 
         renderer = _Renderer(preset, seed, scene_folder)
         total = sum(plan.frames for plan in renderer.planned) * len(preset.rig.yaw_offsets_deg)
         tasks = renderer.tasks(batches_per_task=4)
+        if workers is None:
+            workers = min(2, os.cpu_count() or 1) if total >= POOL_MIN_FRAMES else 1
         with tqdm(total=total, disable=not progress, desc=f"vipr synth {preset.name}", unit="frame") as bar:
             if workers <= 1 or len(tasks) == 1:
                 with _one_thread():
