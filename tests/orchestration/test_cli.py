@@ -1,10 +1,9 @@
 """The vipr command line: dispatch, help, config composition, user-facing errors."""
 
 import os
-import subprocess
-import sys
 from pathlib import Path
 
+import launcher
 import pytest
 import yaml
 
@@ -99,10 +98,9 @@ def test_fit_runs_a_lightning_module(tmp_path):
 
 
 def run_vipr(*args, cwd=None):
-    """Run the console entry point in a fresh process, as a user would."""
-    env = {**os.environ, "PYTHONPATH": str(TESTS)}
-    return subprocess.run([sys.executable, "-m", "vipr", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd, env=env, timeout=120)
+    """Run the console entry point in a process of its own, as a user would (tests/launcher.py)."""
+    return launcher.run([str(arg) for arg in args], env={**os.environ, "PYTHONPATH": str(TESTS)}, cwd=cwd,
+                        timeout=120)
 
 
 def test_user_errors_are_one_line_and_exit_2(tmp_path):

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import launcher
 import pytest
 import numpy as np
 from lightning.pytorch.loggers import CSVLogger, WandbLogger
@@ -23,10 +24,10 @@ def test_wandb_offline_run_with_group_and_the_run_folder_images(synthetic_root, 
     run.mkdir()
     cv2.imwrite(str(run / "trajectory.png"), np.full((16, 24, 3), 200, np.uint8))
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_RUN_GROUP": "sweep-group-1"}
-    done = subprocess.run([sys.executable, "-m", "vipr", "fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"),
-                           "--config", str(CONFIGS / "overlays" / "debug.yaml"), "--dataset.root", str(synthetic_root),
-                           "--dataset.cache_dir", str(tmp_path / "cache"), "--trainer.default_root_dir", str(run)],
-                          env=env, capture_output=True, text=True, timeout=300)
+    done = launcher.run(["fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"),
+                         "--config", str(CONFIGS / "overlays" / "debug.yaml"), "--dataset.root", str(synthetic_root),
+                         "--dataset.cache_dir", str(tmp_path / "cache"), "--trainer.default_root_dir", str(run)],
+                        env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     (offline,) = (run / "wandb").glob("offline-run-*")
     assert b"sweep-group-1" in next(offline.glob("run-*.wandb")).read_bytes()
@@ -80,8 +81,8 @@ def test_every_pipeline_stage_logs_to_a_wandb_run_of_its_own(synthetic_root, tmp
     from pipelines import write_pipeline
 
     config = write_pipeline(tmp_path, synthetic_root, tmp_path / "runs", stages=("apr", "rpr"))
-    done = subprocess.run([sys.executable, "-m", "vipr", "pipeline", "--config", str(config)],
-                          env={**os.environ, "WANDB_MODE": "offline"}, capture_output=True, text=True, timeout=600)
+    done = launcher.run(["pipeline", "--config", str(config)], env={**os.environ, "WANDB_MODE": "offline"},
+                        timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     runs = tmp_path / "runs"
     # fit and test of each stage, and the report.

@@ -2,9 +2,9 @@
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
+import launcher
 import pytest
 import yaml
 
@@ -93,8 +93,8 @@ def test_slurm_array_script_maps_each_task_to_its_point(tmp_path, capsys):
         assert f"#SBATCH {directive}" in lines
     assert subprocess.run(["bash", "-n"], input=printed, text=True).returncode == 0
 
-    done = subprocess.run([sys.executable, "-m", "vipr", "sweep", "--config", str(path), "--launcher", "slurm",
-                           "--out", str(out), "--submit"], env=env, capture_output=True, text=True)
+    done = launcher.run(["sweep", "--config", str(path), "--launcher", "slurm", "--out", str(out), "--submit"],
+                        env=env)
     assert done.returncode == 0, done.stderr
     script = out / "sweep.sbatch"
     assert script.read_text() == printed

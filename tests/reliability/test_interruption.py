@@ -13,10 +13,10 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
+import launcher
 import pytest
 import torch
 import yaml
@@ -36,12 +36,11 @@ def rpr_fit(root: Path, run: Path, epochs: int, *extra: str) -> list[str]:
             "--trainer.max_epochs", str(epochs), "--trainer.enable_progress_bar", "false", *extra]
 
 
-def start(arguments: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "vipr", *arguments], env=subprocess_env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+def start(arguments: list[str]) -> launcher.Command:
+    return launcher.start(arguments, env=subprocess_env())
 
 
-def wait_until(path: Path, process: subprocess.Popen, timeout: float = 240.0) -> None:
+def wait_until(path: Path, process: launcher.Command, timeout: float = 240.0) -> None:
     deadline = time.monotonic() + timeout
     while not path.exists():
         if process.poll() is not None:
@@ -168,9 +167,8 @@ def test_a_pipeline_killed_in_its_apr_stage_resumes_that_stage(synthetic_root, t
     assert checkpoint["epoch"] == 0 and not (out / "apr" / "done.json").exists()
 
     (tmp_path / "apr.jsonl").unlink()
-    rerun = subprocess.run([sys.executable, "-m", "vipr", "pipeline", "--config", str(config), "--dataset.root",
-                            str(synthetic_root)], env=subprocess_env(),
-                           capture_output=True, text=True, timeout=600)
+    rerun = launcher.run(["pipeline", "--config", str(config), "--dataset.root", str(synthetic_root)],
+                         env=subprocess_env(), timeout=600)
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     assert "apr: resumed and tested" in rerun.stdout
     resumed = records(tmp_path / "apr.jsonl")

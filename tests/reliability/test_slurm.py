@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import launcher
 import pytest
 import torch
 from reliability_helpers import apr_args, callbacks_overlay, read_steps, rpr_args, subprocess_env, weights
@@ -33,7 +32,7 @@ def fake_scontrol(folder: Path) -> tuple[Path, Path]:
     return folder, record
 
 
-def wait_for(condition, what: str, process: subprocess.Popen, timeout: float = 180.0) -> None:
+def wait_for(condition, what: str, process: launcher.Command, timeout: float = 180.0) -> None:
     deadline = time.monotonic() + timeout
     while not condition():
         if process.poll() is not None:
@@ -58,9 +57,8 @@ def test_sigusr1_requeue_then_sigkill_resumes_mid_epoch(synthetic_root, tmp_path
     ready = tmp_path / "ready"
     overlay = callbacks_overlay(tmp_path / "job.yaml", ("StepRecorder", {"path": str(tmp_path / "job.jsonl")}),
                                 ("SignalGate", {"step": 8, "ready": str(ready)}))
-    command = [sys.executable, "-m", "vipr", "fit", *rpr_args(synthetic_root, run), "--config", str(overlay),
-               "--ckpt_path", "last"]
-    job = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    command = ["fit", *rpr_args(synthetic_root, run), "--config", str(overlay), "--ckpt_path", "last"]
+    job = launcher.start(command, env=env)
     try:
         wait_for(ready.exists, "step 8", job)
         job.send_signal(signal.SIGUSR1)
@@ -71,7 +69,7 @@ def test_sigusr1_requeue_then_sigkill_resumes_mid_epoch(synthetic_root, tmp_path
     finally:
         if job.poll() is None:
             job.kill()
-        job.stderr.close()
+        job.close()
     assert calls.read_text().split() == ["requeue", "4242"]
     checkpoint = torch.load(hpc, weights_only=True)
     assert checkpoint["global_step"] == 8 and checkpoint["vipr_stage"] == "rpr"
@@ -82,7 +80,7 @@ def test_sigusr1_requeue_then_sigkill_resumes_mid_epoch(synthetic_root, tmp_path
     # overwritten, not an error); `--ckpt_path last` picks the newer hpc checkpoint.
     overlay = callbacks_overlay(tmp_path / "requeued.yaml", ("StepRecorder", {"path": str(tmp_path / "requeued.jsonl")}))
     command[command.index(str(tmp_path / "job.yaml"))] = str(overlay)
-    requeued = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    requeued = launcher.run(command, env=env)
     assert requeued.returncode == 0, requeued.stderr[-3000:]
     assert read_steps(tmp_path / "requeued.jsonl") == {step: loss for step, loss in reference.items() if step > 8}
     final, expected = weights(run / "checkpoints" / "last.ckpt"), weights(tmp_path / "reference" / "checkpoints" / "last.ckpt")

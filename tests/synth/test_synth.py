@@ -190,6 +190,20 @@ def test_same_seed_gives_identical_bytes_and_another_seed_does_not(tmp_path: Pat
     assert (first / image).read_bytes() != (other / image).read_bytes()
 
 
+def test_by_default_a_small_dataset_renders_in_this_process(tmp_path: Path, monkeypatch):
+    from vipr.synth import generation
+
+    def no_pool(*args, **kwargs):
+        raise AssertionError("a pool of worker processes for 27 frames")
+
+    monkeypatch.setattr(generation, "ProcessPoolExecutor", no_pool)
+    tiny = {"width": 32, "height": 24, "frames": 9, "progress": False}
+    assert generation.POOL_MIN_FRAMES > 3 * 9
+    synth(preset="quickstart", out=str(tmp_path / "small"), seed=5, **tiny)
+    with pytest.raises(AssertionError, match="pool"):
+        synth(preset="quickstart", out=str(tmp_path / "two"), seed=5, workers=2, **tiny)
+
+
 def test_frame_spacing_and_free_space_for_every_preset():
     """Consecutive frames 2-20 cm apart (hand-held: under 2 cm), inside the free region, never in a box."""
     for name, preset in PRESETS.items():

@@ -1,0 +1,162 @@
+"""`python -m vipr` for the tests, without importing torch and Lightning again for each command.
+
+A fresh ``vipr`` process spends about ten seconds of this machine's CPU importing torch,
+torchvision and Lightning (``python benchmarks/startup.py``) before it reads its first option; the
+tests start a few dozen. :func:`start` runs the command instead in a child forked from a
+server process (``multiprocessing``'s forkserver) that has imported ``vipr``'s CLI once per test
+worker. The child is still a process of its own: the shipped entry point
+(``vipr.orchestration.cli.main``) with the given arguments, environment, working directory and
+captured output, stopped by real signals and exiting with the status a user's shell would see.
+
+What it cannot be is a process that imports afresh, so the tests of start-up itself (the console
+script, ``--help`` timing, imports on their own) and the DDP tests (Lightning's launcher starts
+rank 1 from ``sys.argv``) keep real fresh processes.
+"""
+
+from __future__ import annotations
+
+import atexit
+import multiprocessing
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import traceback
+from pathlib import Path
+
+# What the server imports before it forks: everything a command's start-up spends its time on.
+PRELOAD = ["vipr.orchestration.cli", "vipr.orchestration.lightning_cli", "vipr.orchestration.pipeline"]
+
+_context = None
+
+
+def _server():
+    global _context
+    if _context is None:
+        _context = multiprocessing.get_context("forkserver")
+        _context.set_forkserver_preload(PRELOAD)
+    return _context
+
+
+def _run(arguments: list[str], env: dict[str, str], cwd: str | None, stdout: str, stderr: str) -> None:
+    """The child: ``python -m vipr <arguments>`` as a fresh interpreter would run it."""
+    os.environ.clear()
+    os.environ.update(env)
+    # What a fresh interpreter takes from the environment at start-up.
+    for entry in reversed([entry for entry in env.get("PYTHONPATH", "").split(os.pathsep) if entry]):
+        sys.path.insert(0, entry)
+    if cwd is not None:
+        os.chdir(cwd)
+    for descriptor, path, mode in ((0, os.devnull, os.O_RDONLY), (1, stdout, os.O_WRONLY), (2, stderr, os.O_WRONLY)):
+        opened = os.open(path, mode)
+        os.dup2(opened, descriptor)
+        os.close(opened)
+    # A child of the forkserver defaults to starting its own processes (DataLoader workers) through
+    # a forkserver too, whose workers would not see this process die; a fresh interpreter forks.
+    multiprocessing.set_start_method(None, force=True)
+    for number in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1, signal.SIGCHLD):
+        signal.signal(number, signal.default_int_handler if number == signal.SIGINT else signal.SIG_DFL)
+    if "OMP_NUM_THREADS" in env:
+        import torch
+
+        torch.set_num_threads(int(env["OMP_NUM_THREADS"]))
+    import vipr.__main__
+    from vipr.orchestration.cli import main
+
+    sys.argv = [vipr.__main__.__file__, *arguments]
+    code: object = 1
+    try:
+        code = main(arguments)
+    except SystemExit as error:
+        code = error.code
+    except BaseException:
+        traceback.print_exc()
+        code = 1
+    finally:
+        atexit._run_exitfuncs()
+        sys.stdout.flush()
+        sys.stderr.flush()
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):
+        print(code, file=sys.stderr)
+        code = 1
+    os._exit(code)
+
+
+class Command:
+    """A running ``vipr`` command, with the parts of :class:`subprocess.Popen` the tests use."""
+
+    def __init__(self, arguments: list[str], env: dict[str, str] | None = None, cwd: str | Path | None = None):
+        self.args = ["vipr", *map(str, arguments)]
+        self._folder = tempfile.TemporaryDirectory(prefix="vipr-command-")
+        self._stdout = Path(self._folder.name) / "stdout"
+        self._stderr = Path(self._folder.name) / "stderr"
+        self._stdout.touch()
+        self._stderr.touch()
+        self._process = _server().Process(
+            target=_run, args=(self.args[1:], dict(os.environ if env is None else env),
+                               None if cwd is None else str(cwd), str(self._stdout), str(self._stderr)))
+        self._process.start()
+        self.pid = self._process.pid
+        self.stderr = open(self._stderr, encoding="utf-8", errors="replace")
+
+    @property
+    def returncode(self) -> int | None:
+        return self._process.exitcode
+
+    def poll(self) -> int | None:
+        return self._process.exitcode
+
+    def wait(self, timeout: float | None = None) -> int:
+        self._process.join(timeout)
+        if self._process.exitcode is None:
+            raise subprocess.TimeoutExpired(self.args, timeout)
+        return self._process.exitcode
+
+    def send_signal(self, number: int) -> None:
+        os.kill(self.pid, number)
+
+    def kill(self) -> None:
+        self._process.kill()
+
+    def communicate(self, timeout: float | None = None) -> tuple[str, str]:
+        """Wait for the end; the whole stdout and stderr (a timeout kills the command first)."""
+        try:
+            self.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            self.wait()
+            raise
+        return (self._stdout.read_text(encoding="utf-8", errors="replace"),
+                self._stderr.read_text(encoding="utf-8", errors="replace"))
+
+    def close(self) -> None:
+        self.stderr.close()
+        self._folder.cleanup()
+
+    def __del__(self):
+        try:
+            if self._process.exitcode is None:
+                self._process.kill()
+                self._process.join(10)
+            self.close()
+        except Exception:
+            pass
+
+
+def start(arguments: list[str], env: dict[str, str] | None = None, cwd: str | Path | None = None) -> Command:
+    """Start ``vipr <arguments>`` (see the module docstring); ``env`` replaces the environment."""
+    return Command(arguments, env, cwd)
+
+
+def run(arguments: list[str], env: dict[str, str] | None = None, cwd: str | Path | None = None,
+        timeout: float = 300) -> subprocess.CompletedProcess:
+    """``vipr <arguments>`` to its end, as :func:`subprocess.run` with ``capture_output=True, text=True``."""
+    command = start(arguments, env, cwd)
+    try:
+        stdout, stderr = command.communicate(timeout)
+        return subprocess.CompletedProcess(command.args, command.returncode, stdout, stderr)
+    finally:
+        command.close()
