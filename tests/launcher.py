@@ -9,8 +9,8 @@ worker. The child is still a process of its own: the shipped entry point
 captured output, stopped by real signals and exiting with the status a user's shell would see.
 
 What it cannot be is a process that imports afresh, so the tests of start-up itself (the console
-script, ``--help`` timing, imports on their own) and the DDP tests (Lightning's launcher starts
-rank 1 from ``sys.argv``) keep real fresh processes.
+script, imports on their own) keep real fresh processes. Under DDP the forked process is rank 0;
+Lightning's launcher starts rank 1 as a fresh ``python -m vipr`` (or script) process from it.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from __future__ import annotations
 import atexit
 import multiprocessing
 import os
+import runpy
 import signal
 import subprocess
 import sys
@@ -39,16 +40,20 @@ def _server():
     return _context
 
 
-def _run(arguments: list[str], env: dict[str, str], cwd: str | None, stdout: str, stderr: str) -> None:
-    """The child: ``python -m vipr <arguments>`` as a fresh interpreter would run it."""
+def _run(arguments: list[str], env: dict[str, str], cwd: str, stdout: str, stderr: str, script: str | None,
+         new_session: bool) -> None:
+    """The child: ``python -m vipr <arguments>`` (or ``python <script> <arguments>``) as a fresh
+    interpreter would run it."""
+    if new_session:
+        os.setsid()
     os.environ.clear()
     os.environ.update(env)
     # What a fresh interpreter takes from the environment at start-up.
     for entry in reversed([entry for entry in env.get("PYTHONPATH", "").split(os.pathsep) if entry]):
         sys.path.insert(0, entry)
-    if cwd is not None:
-        os.chdir(cwd)
-    for descriptor, path, mode in ((0, os.devnull, os.O_RDONLY), (1, stdout, os.O_WRONLY), (2, stderr, os.O_WRONLY)):
+    os.chdir(cwd)
+    for descriptor, path, mode in ((0, os.devnull, os.O_RDONLY), (1, stdout, os.O_WRONLY | os.O_APPEND),
+                                   (2, stderr, os.O_WRONLY | os.O_APPEND)):
         opened = os.open(path, mode)
         os.dup2(opened, descriptor)
         os.close(opened)
@@ -61,13 +66,17 @@ def _run(arguments: list[str], env: dict[str, str], cwd: str | None, stdout: str
         import torch
 
         torch.set_num_threads(int(env["OMP_NUM_THREADS"]))
-    import vipr.__main__
-    from vipr.orchestration.cli import main
-
-    sys.argv = [vipr.__main__.__file__, *arguments]
     code: object = 1
     try:
-        code = main(arguments)
+        # As `python -m vipr` and `python script` do: __main__ and sys.argv[0] are the module's
+        # (Lightning's DDP launcher starts rank 1 from them).
+        if script is None:
+            sys.argv = ["-m", *arguments]
+            runpy.run_module("vipr", run_name="__main__", alter_sys=True)
+        else:
+            sys.argv = [script, *arguments]
+            runpy.run_path(script, run_name="__main__")
+        code = 0
     except SystemExit as error:
         code = error.code
     except BaseException:
@@ -88,16 +97,18 @@ def _run(arguments: list[str], env: dict[str, str], cwd: str | None, stdout: str
 class Command:
     """A running ``vipr`` command, with the parts of :class:`subprocess.Popen` the tests use."""
 
-    def __init__(self, arguments: list[str], env: dict[str, str] | None = None, cwd: str | Path | None = None):
-        self.args = ["vipr", *map(str, arguments)]
+    def __init__(self, arguments: list[str], env: dict[str, str] | None = None, cwd: str | Path | None = None, *,
+                 script: str | Path | None = None, stderr: str | Path | None = None, new_session: bool = False):
+        self.args = ["vipr" if script is None else str(script), *map(str, arguments)]
         self._folder = tempfile.TemporaryDirectory(prefix="vipr-command-")
         self._stdout = Path(self._folder.name) / "stdout"
-        self._stderr = Path(self._folder.name) / "stderr"
+        self._stderr = Path(self._folder.name) / "stderr" if stderr is None else Path(stderr)
         self._stdout.touch()
-        self._stderr.touch()
+        self._stderr.write_text("")
         self._process = _server().Process(
             target=_run, args=(self.args[1:], dict(os.environ if env is None else env),
-                               None if cwd is None else str(cwd), str(self._stdout), str(self._stderr)))
+                               str(os.getcwd() if cwd is None else cwd), str(self._stdout), str(self._stderr),
+                               None if script is None else str(script), new_session))
         self._process.start()
         self.pid = self._process.pid
         self.stderr = open(self._stderr, encoding="utf-8", errors="replace")
@@ -146,15 +157,21 @@ class Command:
             pass
 
 
-def start(arguments: list[str], env: dict[str, str] | None = None, cwd: str | Path | None = None) -> Command:
-    """Start ``vipr <arguments>`` (see the module docstring); ``env`` replaces the environment."""
-    return Command(arguments, env, cwd)
+def start(arguments: list[str], env: dict[str, str] | None = None, cwd: str | Path | None = None,
+          **options) -> Command:
+    """Start ``vipr <arguments>`` (see the module docstring); ``env`` replaces the environment.
+
+    Options: ``script`` runs ``python <script> <arguments>`` instead; ``stderr`` appends the
+    command's stderr to that file; ``new_session`` starts it in a session and process group of
+    its own (``start_new_session`` of :class:`subprocess.Popen`).
+    """
+    return Command(arguments, env, cwd, **options)
 
 
 def run(arguments: list[str], env: dict[str, str] | None = None, cwd: str | Path | None = None,
-        timeout: float = 300) -> subprocess.CompletedProcess:
+        timeout: float = 300, **options) -> subprocess.CompletedProcess:
     """``vipr <arguments>`` to its end, as :func:`subprocess.run` with ``capture_output=True, text=True``."""
-    command = start(arguments, env, cwd)
+    command = start(arguments, env, cwd, **options)
     try:
         stdout, stderr = command.communicate(timeout)
         return subprocess.CompletedProcess(command.args, command.returncode, stdout, stderr)

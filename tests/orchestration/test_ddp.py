@@ -15,10 +15,9 @@ own half batch (SyncBatchNorm, which would share them, needs GPUs).
 
 import csv
 import os
-import subprocess
-import sys
 from pathlib import Path
 
+import launcher
 import pytest
 import torch
 
@@ -45,8 +44,7 @@ def rpr_args(root: Path, cache: Path, run: Path) -> list[str]:
 
 def run_ddp(command: str, args: list[str], probe_dir: Path) -> None:
     env = {**os.environ, "PROBE_DIR": str(probe_dir), "WANDB_MODE": "disabled"}
-    done = subprocess.run([sys.executable, str(PROBE), command, *args, *DDP], cwd=probe_dir, env=env,
-                          capture_output=True, text=True, timeout=300)
+    done = launcher.run([command, *args, *DDP], env=env, cwd=probe_dir, script=PROBE)
     # Each rank's traceback ends in its error line; the last of them name what failed.
     errors = [line for line in done.stderr.splitlines() if "Error" in line or "error:" in line]
     assert done.returncode == 0, "\n".join(errors[-6:]) or done.stderr[-3000:]

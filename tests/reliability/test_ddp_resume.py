@@ -2,8 +2,9 @@
 
 The run is configs/rpr_quickstart.yaml as shipped (only the data root, run folder, epoch count
 and ``--trainer.strategy ddp --trainer.devices 2 --trainer.accelerator cpu`` differ), started
-as ``python -m vipr fit`` in its own process group; Lightning's launcher starts rank 1 as its
-child. As SLURM does at a preemption or time limit, the test sends SIGTERM to every process of
+as ``python -m vipr fit`` in its own process group (forked from the tests' server of vipr
+commands, tests/launcher.py); Lightning's launcher starts rank 1 as its child, a fresh
+process. As SLURM does at a preemption or time limit, the test sends SIGTERM to every process of
 that group (both ranks and their DataLoader workers) while both ranks are held (``RankPause``)
 after the first step of epoch 1, then runs the same command with ``--ckpt_path last``. Each
 rank's per-step losses (``RankSteps``) and the final weights must be those of one uninterrupted
@@ -18,10 +19,10 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
+import launcher
 import pytest
 import torch
 import yaml
@@ -89,22 +90,20 @@ def overlay(path: Path, *callbacks: tuple[str, dict]) -> Path:
 
 
 def fit_command(root: Path, run: Path, cache: Path, *extra: str) -> list[str]:
-    """`python -m vipr fit` of the shipped RPR quickstart config under DDP on two CPU ranks."""
-    return [sys.executable, "-m", "vipr", "fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"),
+    """`vipr fit` of the shipped RPR quickstart config under DDP on two CPU ranks (the arguments)."""
+    return ["fit", "--config", str(CONFIGS / "rpr_quickstart.yaml"),
             "--dataset.root", str(root), "--dataset.cache_dir", str(cache), "--trainer.default_root_dir", str(run),
             "--trainer.max_epochs", str(EPOCHS), "--trainer.enable_progress_bar", "false",
             "--trainer.strategy", "ddp", "--trainer.devices", "2", "--trainer.accelerator", "cpu", *extra]
 
 
-def start(command: list[str], log: Path) -> subprocess.Popen:
-    """Start ``command`` in its own process group (as a job step's processes are: the test signals
-    the whole group), its stderr and rank 1's (inherited) into the file ``log``."""
-    with open(log, "w") as handle:
-        return subprocess.Popen(command, env=subprocess_env(), stdout=subprocess.DEVNULL, stderr=handle, text=True,
-                                start_new_session=True)
+def start(arguments: list[str], log: Path) -> launcher.Command:
+    """Start ``python -m vipr <arguments>`` in its own process group (as a job step's processes are:
+    the test signals the whole group), its stderr and rank 1's (inherited) into the file ``log``."""
+    return launcher.start(arguments, env=subprocess_env(), stderr=log, new_session=True)
 
 
-def finish(process: subprocess.Popen, log: Path, timeout: float = 240) -> str:
+def finish(process: launcher.Command, log: Path, timeout: float = 240) -> str:
     """Wait until rank 0 (the launcher) and every other process of its group have ended; the log."""
     try:
         process.wait(timeout=timeout)
@@ -121,7 +120,7 @@ def finish(process: subprocess.Popen, log: Path, timeout: float = 240) -> str:
     return log.read_text()
 
 
-def wait_until_paused(process: subprocess.Popen, ready: list[Path], log: Path, timeout: float = 240) -> None:
+def wait_until_paused(process: launcher.Command, ready: list[Path], log: Path, timeout: float = 240) -> None:
     deadline = time.monotonic() + timeout
     while not all(path.exists() for path in ready):
         if process.poll() is not None:
