@@ -5,11 +5,12 @@ parsing, instantiation and config dumps around a short in-process ``vipr fit``.
 
 Each import is timed in a fresh interpreter (``python -c "import torch"``, then torchvision, then
 ``lightning.pytorch``, then vipr's CLI module), so each figure includes the ones before it; then
-``vipr fit --help`` as a user starts it. Then, in this process, ``vipr fit`` of the shipped
+``vipr fit --help`` as a user starts it, and as the test suite starts it (forked from a server
+that has imported vipr's CLI, tests/launcher.py). Then, in this process, ``vipr fit`` of the shipped
 quickstart APR and RPR configs with the debug overlay (two batches, one epoch) on a generated
 64×48 dataset, ``--repeats`` times each after one warm-up, with the seconds spent in the CLI's
-phases (parse, instantiate, the config dumps, the fit itself). The test suite starts hundreds of
-such commands, so these seconds are most of its time. Prints the figures and writes
+phases (parse, instantiate, the config dumps, the fit itself). The test suite runs hundreds of
+such commands, so these seconds are much of its time. Prints the figures and writes
 benchmarks/results/startup.json.
 """
 
@@ -44,6 +45,22 @@ def fresh_process_seconds(command: list[str], repeats: int) -> float:
     for _ in range(repeats):
         started = time.perf_counter()
         subprocess.run(command, check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        times.append(time.perf_counter() - started)
+    return statistics.median(times)
+
+
+def forked_seconds(arguments: list[str], repeats: int) -> float:
+    """The median wall time of ``vipr <arguments>`` forked from the test suite's server of vipr
+    commands (``tests/launcher.py``), once that server has started and imported vipr's CLI."""
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
+    import launcher
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    assert launcher.run(arguments, env=env).returncode == 0  # starts the server
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        assert launcher.run(arguments, env=env).returncode == 0
         times.append(time.perf_counter() - started)
     return statistics.median(times)
 
@@ -83,6 +100,8 @@ def main() -> None:
                                                        options.repeats)
     for name, seconds in imports.items():
         print(f"fresh process, {name:36s} {seconds:6.2f} s", flush=True)
+    forked = forked_seconds(["fit", "--help"], options.repeats)
+    print(f"forked from the tests' server (tests/launcher.py), vipr fit --help {forked:6.2f} s", flush=True)
 
     from vipr.orchestration.cli import main as vipr
     from vipr.synth import synth
@@ -120,6 +139,7 @@ def main() -> None:
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "startup.json").write_text(json.dumps({
         "date": time.strftime("%Y-%m-%d %H:%M"), "load_average": load, "fresh_process_seconds": imports,
+        "forked_vipr_fit_help_seconds": forked,
         "fit_seconds_median": {stage: statistics.median(times) for stage, times in commands.items()},
         "seconds_per_command_by_phase": per_command}, indent=2) + "\n")
     print(f"\nload average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; benchmarks/results/startup.json")
