@@ -101,7 +101,7 @@ def main() -> None:
     for name, seconds in imports.items():
         print(f"fresh process, {name:36s} {seconds:6.2f} s", flush=True)
     forked = forked_seconds(["fit", "--help"], options.repeats)
-    print(f"forked from the tests' server (tests/launcher.py), vipr fit --help {forked:6.2f} s", flush=True)
+    print(f"forked from a preloaded server (tests/launcher.py), vipr fit --help {forked:6.2f} s", flush=True)
 
     from vipr.orchestration.cli import main as vipr
     from vipr.synth import synth
