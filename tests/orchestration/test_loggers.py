@@ -85,7 +85,9 @@ def test_every_pipeline_stage_logs_to_a_wandb_run_of_its_own(synthetic_root, tmp
                         timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     runs = tmp_path / "runs"
-    # fit and test of each stage, and the report.
-    assert len(list((runs / "apr" / "wandb").glob("offline-run-*"))) == 2
-    assert len(list((runs / "rpr" / "wandb").glob("offline-run-*"))) == 2
+    # One run per stage (its fit, then its test, in one command), and the report's.
+    for stage in ("apr", "rpr"):
+        (offline,) = (runs / stage / "wandb").glob("offline-run-*")
+        data = next(offline.glob("run-*.wandb")).read_bytes()
+        assert b"val/" in data and b"test/" in data, stage
     assert len(list((runs / "wandb").glob("offline-run-*"))) == 1

@@ -78,11 +78,12 @@ class ViprArgumentParser(OneLineErrors, LightningArgumentParser):
 
 
 class ViprCLI(LightningCLI):
-    def __init__(self, *args, only: str | None = None, **kwargs) -> None:
+    def __init__(self, *args, only: str | None = None, test_after_fit: Path | None = None, **kwargs) -> None:
         # The one subcommand the arguments name: only its parser is built. Each subcommand's
         # parser introspects the trainer, the stages and the callbacks anew, a large part of a
         # command's start-up, and a command only ever parses its own.
         self.only = only
+        self.test_after_fit = test_after_fit
         super().__init__(*args, **kwargs)
 
     def subcommands(self) -> dict[str, set[str]]:  # a staticmethod in Lightning, called as self.subcommands()
@@ -197,6 +198,8 @@ class ViprCLI(LightningCLI):
         try:
             try:
                 super()._run_subcommand(subcommand)
+                if subcommand == "fit" and self.test_after_fit is not None:
+                    self._test_after_fit()
             except (MisconfigurationException, ValueError) as error:
                 # A combination Lightning refuses once the loops start (ranges.py checks each value):
                 # its MisconfigurationException, or a ValueError raised in Lightning's own code.
@@ -208,6 +211,20 @@ class ViprCLI(LightningCLI):
             # command made holds only its logs and an empty wandb run, so it goes.
             self._remove_new_run_folder()
             raise
+
+    def _test_after_fit(self) -> None:
+        """``vipr test … --ckpt_path <test_after_fit>`` with this fit's trainer, model and data module.
+
+        The pipeline's stages (vipr.orchestration.pipeline.run_stage): a second LightningCLI would
+        parse, check and build the same config again, most of a short stage's time. The model is
+        a fresh instance of the same class and arguments, as a test command builds it, with the
+        checkpoint's weights; the data module keeps what its fit already read. Test metrics go
+        to the fit's loggers, so a stage is one CSV log and one wandb run.
+        """
+        # LightningCLI's own entries (_class_path, _instantiator) are not arguments.
+        arguments = {key: value for key, value in self.model.hparams.items() if not key.startswith("_")}
+        model = type(self.model)(**arguments)
+        self.trainer.test(model, datamodule=self.datamodule, ckpt_path=str(self.test_after_fit))
 
     def _remove_new_run_folder(self) -> None:
         folder = getattr(self, "run_folder", None)
@@ -257,8 +274,11 @@ def raised_in_lightning(error: BaseException) -> bool:
     return frame is not None and Path(frame.tb_frame.f_code.co_filename).is_relative_to(LIGHTNING)
 
 
-def run_lightning_cli(args: list[str] | None, run: bool = True):
+def run_lightning_cli(args: list[str] | None, run: bool = True, test_after_fit: Path | None = None):
     """Run LightningCLI on ``args`` (``fit --config …``), or on ``sys.argv`` when None.
+
+    With ``test_after_fit`` (a checkpoint the fit writes, ``<run>/checkpoints/last.ckpt``) a fit
+    goes on to test that checkpoint in the same command (see ``ViprCLI._test_after_fit``).
 
     LightningCLI warns when it is given ``args`` while ``sys.argv`` also holds arguments, so
     the console script passes None. With ``run=False`` there is no subcommand in ``args``:
@@ -297,6 +317,7 @@ def run_lightning_cli(args: list[str] | None, run: bool = True):
             # model.lr_scheduler): their parameter groups learn at different rates.
             auto_configure_optimizers=False,
             only=only,
+            test_after_fit=test_after_fit,
         )
     except SIGTERMException:
         # Raised by Lightning's loops between batches, where a fit wrote last.ckpt first

@@ -238,8 +238,9 @@ def log_report(out: Path, report: dict, name: str) -> None:
         print(f"[vipr pipeline] report logged to wandb: {folder} (upload: wandb sync {folder})", flush=True)
 
 
-def run_cli(arguments: list[str]) -> None:
-    """One ``vipr fit|test`` in this process; its error (or a stop by a signal) stops the pipeline."""
+def run_cli(arguments: list[str], test_after_fit: Path | None = None) -> None:
+    """One ``vipr fit|test`` in this process (a fit then tests ``test_after_fit``, if given); its
+    error (or a stop by a signal) stops the pipeline."""
     import warnings
 
     import torch
@@ -253,7 +254,7 @@ def run_cli(arguments: list[str]) -> None:
         with warnings.catch_warnings():
             # Lightning warns that `args` came from Python while sys.argv holds the pipeline's own.
             warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
-            run_lightning_cli(arguments)
+            run_lightning_cli(arguments, test_after_fit=test_after_fit)
     except TrainingInterrupted as error:
         # Stopped by a signal after writing last.ckpt (vipr.callbacks.ResumeCheckpoint).
         raise TrainingInterrupted(f"{error} (the same vipr pipeline command resumes the stage)",
@@ -287,8 +288,9 @@ def run_stage(pipeline: Pipeline, stage: str) -> str:
     arguments = pipeline.stage_arguments(stage)
     checkpoint = folder / "checkpoints" / "last.ckpt"
     resume = checkpoint.is_file()
-    run_cli(["fit", *arguments, *(["--ckpt_path", str(checkpoint)] if resume else [])])
-    run_cli(["test", *arguments, "--ckpt_path", str(checkpoint)])
+    # One command: `vipr fit` (resuming from last.ckpt if there is one), then as
+    # `vipr test --ckpt_path last.ckpt` on the same trainer and data module.
+    run_cli(["fit", *arguments, *(["--ckpt_path", str(checkpoint)] if resume else [])], test_after_fit=checkpoint)
     atomic_write_json(folder / "done.json", {"stage": stage, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
     return "resumed" if resume else "trained"
 
