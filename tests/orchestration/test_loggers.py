@@ -2,8 +2,6 @@
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
@@ -61,10 +59,10 @@ def test_the_pipelines_report_is_logged_to_an_offline_wandb_run(tmp_path):
     report = {"dataset": "tiny", "improvement_percent": 12.5,
               "methods": {"apr": {"overall": {"position_median_m": 1.25, "orientation_median_deg": 9.0}},
                           "vipr_paper": {"overall": {"position_median_m": 1.0937, "orientation_median_deg": 8.0}}}}
-    script = ("import json, sys; from pathlib import Path; from vipr.orchestration.loggers import log_report_run; "
-              "print(log_report_run(Path(sys.argv[1]), json.loads(sys.argv[2]), 'tiny'))")
-    done = subprocess.run([sys.executable, "-c", script, str(out), json.dumps(report)],
-                          env={**os.environ, "WANDB_MODE": "offline"}, capture_output=True, text=True, timeout=300)
+    script = tmp_path / "log_report.py"
+    script.write_text("import json, sys; from pathlib import Path; from vipr.orchestration.loggers import log_report_run; "
+                      "print(log_report_run(Path(sys.argv[1]), json.loads(sys.argv[2]), 'tiny'))\n")
+    done = launcher.run([str(out), json.dumps(report)], env={**os.environ, "WANDB_MODE": "offline"}, script=script)
     assert done.returncode == 0, done.stderr[-3000:]
     (offline,) = (out / "wandb").glob("offline-run-*")
     assert Path(done.stdout.strip().splitlines()[-1]) == offline

@@ -4,6 +4,7 @@ streaming and its exported step, and the covariance checks of the report."""
 import csv
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +25,8 @@ from vipr.nets.online_pe import OnlineFusionNet
 from vipr.stages.online_pe import OnlinePEModule, negative_log_likelihood, pose_covariance
 from vipr.methods import label, lookahead, lookahead_text
 from vipr.methods import row as method
+
+GATHER_RANK = Path(__file__).with_name("gather_rank.py")
 
 NOISE = NoiseModel(absolute_position_std=[0.8] * 3, absolute_rotation_std=0.1, relative_position_std=[0.02] * 3,
                    relative_rotation_std=0.005, position_correlation=0.9, rotation_correlation=0.7,
@@ -332,36 +335,22 @@ def test_the_exported_step_runs_the_stream_as_the_runtime(online_run, tmp_path):
             np.testing.assert_allclose(b, a.numpy(), atol=1e-5)
 
 
-def _gather_rank(rank: int, world: int, port: int, folder: str) -> None:
-    import torch.distributed as dist
-
-    from vipr.stages.metrics import CovarianceEvaluation
-
-    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
-    evaluation = CovarianceEvaluation()
-    # Rank 0 has frames 0-3, rank 1 frames 3-5: frame 3 twice, as DistributedSampler pads shares.
-    frames = torch.tensor([0, 1, 2, 3]) if rank == 0 else torch.tensor([3, 4, 5])
-    values = frames.double()[:, None]
-    covariance = torch.diag_embed((1.0 + frames.double())[:, None, None].expand(-1, 2, 3))
-    evaluation.update(["s"] * len(frames), frames, values.expand(-1, 3), torch.tensor([1.0, 0, 0, 0]).expand(len(frames), 4),
-                      torch.zeros(len(frames), 3), torch.tensor([1.0, 0, 0, 0]).expand(len(frames), 4), covariance)
-    result = evaluation.consistency()["overall"]
-    torch.save({"result": result, "frames": torch.cat(evaluation.frames), "covariance": torch.cat(evaluation.covariances)},
-               f"{folder}/rank{rank}.pt")
-    dist.destroy_process_group()
-
-
 def test_covariances_gather_across_ranks_with_their_frames(tmp_path):
     import socket
 
-    import torch.multiprocessing as mp
+    import launcher
 
     from vipr.stages.metrics import CovarianceEvaluation
 
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    mp.spawn(_gather_rank, args=(2, port, str(tmp_path)), nprocs=2, join=True)
+    # Two processes forked from the tests' server (tests/launcher.py), one per rank.
+    ranks = [launcher.start([str(rank), "2", str(port), str(tmp_path)], script=GATHER_RANK) for rank in (0, 1)]
+    for rank in ranks:
+        _, stderr = rank.communicate(timeout=120)
+        assert rank.returncode == 0, stderr[-3000:]
+        rank.close()
     single = CovarianceEvaluation()
     frames = torch.arange(6)
     single.update(["s"] * 6, frames, frames.double()[:, None].expand(-1, 3), torch.tensor([1.0, 0, 0, 0]).expand(6, 4),
