@@ -11,18 +11,23 @@ the port over SSH to watch from elsewhere). Open Foxglove, "Open connection", Fo
 * ``/tf``: foxglove.FrameTransforms, ``map`` → ``vipr_camera``.
 
 ``wait_s`` holds the first frame back until a viewer subscribes to ``/vipr/pose`` (at most that
-many seconds), so that a short recording is not over before Foxglove has connected.
+many seconds), so that a short recording is not over before Foxglove has connected. At the end,
+with a viewer subscribed, the server stays up :data:`LINGER_S` more: stopping it drops what it has
+not sent yet (the SDK has no flush), and a viewer that reads slowly would miss the last poses.
 """
 
 from __future__ import annotations
 
 import sys
 import threading
+import time
 
 from vipr.core.errors import ConfigError
 from vipr.inference.bag_output import CAMERA_FRAME, MAP_FRAME, PATH_PERIOD_NS, PATH_TOPIC, POSE_TOPIC, TF_TOPIC
 
 IMAGE_TOPIC = "/vipr/image"
+#: Seconds the server stays up after the last pose while a viewer is subscribed (see the module docstring).
+LINGER_S = 2.0
 
 
 def _time(stamp: int):
@@ -91,4 +96,6 @@ class FoxgloveView:
             translation=Vector3(x=x, y=y, z=z), rotation=Quaternion(x=qx, y=qy, z=qz, w=w))]), log_time=stamp)
 
     def close(self) -> None:
+        if self.subscribed.is_set():
+            time.sleep(LINGER_S)
         self.server.stop()
