@@ -19,8 +19,24 @@ class TinyRegressor(LightningModule):
         self.log("train/loss", loss)
         return loss
 
+    def test_step(self, batch, batch_index):
+        (x,) = batch
+        self.log("test/loss", self.net(x).pow(2).mean())
+
     def configure_optimizers(self):
         return torch.optim.SGD(self.parameters(), lr=self.hparams.learning_rate)
+
+
+class TinyRegressorWithoutHyperparameters(TinyRegressor):
+    """A module of one's own that saves no hyperparameters (its width must come from the config)."""
+
+    def __init__(self, width: int, learning_rate: float = 0.1):
+        LightningModule.__init__(self)
+        self.learning_rate = learning_rate
+        self.net = torch.nn.Linear(3, width)
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=self.learning_rate)
 
 
 class TinyData(LightningDataModule):
@@ -34,4 +50,7 @@ class TinyData(LightningDataModule):
             raise DataError(f"{self.root}: no such dataset root")
 
     def train_dataloader(self):
+        return DataLoader(TensorDataset(torch.randn(self.size, 3)), batch_size=4)
+
+    def test_dataloader(self):
         return DataLoader(TensorDataset(torch.randn(self.size, 3)), batch_size=4)

@@ -217,13 +217,15 @@ class ViprCLI(LightningCLI):
 
         The pipeline's stages (vipr.orchestration.pipeline.run_stage): a second LightningCLI would
         parse, check and build the same config again, most of a short stage's time. The model is
-        a fresh instance of the same class and arguments, as a test command builds it, with the
-        checkpoint's weights; the data module keeps what its fit already read. Test metrics go
-        to the fit's loggers, so a stage is one CSV log and one wandb run.
+        a fresh instance of the same class and saved hyperparameters, as ``vipr test`` builds it
+        from the checkpoint, so that nothing the fit left on the module but not in the checkpoint
+        reaches the test; a module that saves none (a method of one's own may not) is tested
+        as it is, with the checkpoint's weights loaded. The data module keeps what its fit
+        already read. Test metrics go to the fit's loggers: one CSV log and one wandb run.
         """
         # LightningCLI's own entries (_class_path, _instantiator) are not arguments.
         arguments = {key: value for key, value in self.model.hparams.items() if not key.startswith("_")}
-        model = type(self.model)(**arguments)
+        model = type(self.model)(**arguments) if arguments else self.model
         self.trainer.test(model, datamodule=self.datamodule, ckpt_path=str(self.test_after_fit))
 
     def _remove_new_run_folder(self) -> None:
