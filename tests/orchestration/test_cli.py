@@ -98,37 +98,25 @@ def test_fit_runs_a_lightning_module(tmp_path):
 
 
 @pytest.mark.parametrize("module", ["TinyRegressor", "TinyRegressorWithoutHyperparameters"])
-def test_a_fit_goes_on_to_test_its_last_checkpoint_in_the_same_command(tmp_path, module, monkeypatch):
+def test_a_fit_goes_on_to_test_its_last_checkpoint_in_the_same_command(tmp_path, module):
     """What vipr pipeline runs per stage (run_lightning_cli's test_after_fit): the test of last.ckpt
     on a fresh module of the saved hyperparameters, or on the fitted module if it saves none."""
     import torch
-    from lightning.pytorch.callbacks import Callback
 
-    from vipr.orchestration.lightning_cli import ViprCLI, run_lightning_cli
+    from vipr.orchestration.lightning_cli import run_lightning_cli
 
     write_configs(tmp_path)
     (tmp_path / "stage.yaml").write_text(f"trainer: trainer/cpu.yaml\nmodel:\n  class_path: tiny_lightning.{module}\n"
                                          "  init_args:\n    width: 5\ndata:\n  class_path: tiny_lightning.TinyData\n")
-    run, tested = tmp_path / "run", []
-
-    class Spy(Callback):
-        def on_test_start(self, trainer, pl_module):
-            tested.append((pl_module, pl_module.net.weight.detach().clone()))
-
-    test_after_fit = ViprCLI._test_after_fit
-
-    def spied(self):
-        self.trainer.callbacks.append(Spy())
-        test_after_fit(self)
-
-    monkeypatch.setattr(ViprCLI, "_test_after_fit", spied)
+    run = tmp_path / "run"
     checkpoint = run / "checkpoints" / "last.ckpt"
     done = run_lightning_cli(["fit", "--config", str(tmp_path / "stage.yaml"), "--trainer.enable_checkpointing", "true",
                               "--trainer.default_root_dir", str(run)], test_after_fit=checkpoint)
-    ((model, weight),) = tested
-    assert "test/loss" in done.trainer.callback_metrics
-    assert torch.equal(weight, torch.load(checkpoint, weights_only=True)["state_dict"]["net.weight"])
-    assert (model is done.model) == (module == "TinyRegressorWithoutHyperparameters")
+    # The trainer's module is the one its last run (the test) ran.
+    tested = done.trainer.lightning_module
+    assert done.trainer.state.fn == "test" and "test/loss" in done.trainer.callback_metrics
+    assert torch.equal(tested.net.weight, torch.load(checkpoint, weights_only=True)["state_dict"]["net.weight"])
+    assert (tested is done.model) == (module == "TinyRegressorWithoutHyperparameters")
 
 
 def run_vipr(*args, cwd=None):
