@@ -168,6 +168,22 @@ def start(arguments: list[str], env: dict[str, str] | None = None, cwd: str | Pa
     return Command(arguments, env, cwd, **options)
 
 
+def start_ranks(arguments: list[str], ranks: int, env: dict[str, str] | None = None, **options) -> list[Command]:
+    """``vipr <arguments>`` once per DDP rank, as ``torchrun --nproc_per_node <ranks>`` starts them:
+    each rank a process of its own with torchelastic's variables (Lightning then starts no
+    processes itself), on a free local port. ``env`` and ``options`` as :func:`start`."""
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    base = dict(os.environ if env is None else env)
+    return [start(arguments, {**base, "TORCHELASTIC_RUN_ID": "vipr-tests", "MASTER_ADDR": "127.0.0.1",
+                              "MASTER_PORT": str(port), "WORLD_SIZE": str(ranks), "LOCAL_WORLD_SIZE": str(ranks),
+                              "RANK": str(rank), "LOCAL_RANK": str(rank), "GROUP_RANK": "0"}, **options)
+            for rank in range(ranks)]
+
+
 def run(arguments: list[str], env: dict[str, str] | None = None, cwd: str | Path | None = None,
         timeout: float = 300, **options) -> subprocess.CompletedProcess:
     """``vipr <arguments>`` to its end, as :func:`subprocess.run` with ``capture_output=True, text=True``."""

@@ -4,8 +4,6 @@ and the code cites the repository's own design document."""
 from __future__ import annotations
 
 import ast
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -124,8 +122,14 @@ def test_a_package_cycle_would_be_found():
 
 
 @pytest.mark.slow
-def test_every_module_imports_on_its_own():
-    """Each module in a process where no other vipr module was imported before it."""
+def test_every_module_imports_on_its_own(tmp_path):
+    """Each module in a process with no other vipr module imported before it: the process forks from
+    the tests' server (tests/launcher.py), whose torch and Lightning are imported already, and drops
+    every vipr module before each import, so a module that works only after another vipr module
+    fails here. (Third-party modules stay: in a fresh process they would be loaded by the first
+    vipr module imported and stay loaded for the rest, too.)"""
+    import launcher
+
     script = (
         "import importlib, sys, traceback\n"
         "failed = []\n"
@@ -139,7 +143,8 @@ def test_every_module_imports_on_its_own():
         "print('\\n'.join(failed))\n"
         "sys.exit(1 if failed else 0)\n"
     )
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    (tmp_path / "imports.py").write_text(script)
+    done = launcher.run([], script=tmp_path / "imports.py", timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr[-2000:]
 
 

@@ -1,6 +1,6 @@
 """``python ddp_probe.py fit …``: the ``vipr`` command, recording the work that must happen once.
 
-Lightning's DDP launcher starts the other ranks by running this same script again, so each
+tests/orchestration/test_ddp.py starts both ranks with this script, as torchrun would, so each
 process (and its DataLoader workers, forked from it) appends the key of every flow cache entry
 it writes to ``$PROBE_DIR/puts-<pid>.txt``, and the description of every PE input computation
 (APR and RPR predictions of a split) to ``$PROBE_DIR/pe-inputs-<pid>.txt``.

@@ -43,11 +43,27 @@ def rpr_args(root: Path, cache: Path, run: Path) -> list[str]:
 
 
 def run_ddp(command: str, args: list[str], probe_dir: Path) -> None:
+    """Both ranks started as ``torchrun --nproc_per_node 2`` starts them, each forked from the tests'
+    server (:func:`launcher.start_ranks`) instead of importing torch afresh. Lightning's own
+    launcher, where rank 0 starts rank 1, is what tests/reliability/test_ddp_resume.py runs."""
     env = {**os.environ, "PROBE_DIR": str(probe_dir), "WANDB_MODE": "disabled"}
-    done = launcher.run([command, *args, *DDP], env=env, cwd=probe_dir, script=PROBE)
-    # Each rank's traceback ends in its error line; the last of them name what failed.
-    errors = [line for line in done.stderr.splitlines() if "Error" in line or "error:" in line]
-    assert done.returncode == 0, "\n".join(errors[-6:]) or done.stderr[-3000:]
+    ranks = launcher.start_ranks([command, *args, *DDP], 2, env, cwd=probe_dir, script=PROBE)
+    outputs = []
+    try:
+        for process in ranks:
+            outputs.append(process.communicate(timeout=300)[1])
+            if process.returncode != 0:
+                break  # the other rank would wait for it in a collective
+    finally:
+        for process in ranks:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+            process.close()
+    for rank, stderr in enumerate(outputs):
+        # A rank's traceback ends in its error line; the last of them name what failed.
+        errors = [line for line in stderr.splitlines() if "Error" in line or "error:" in line]
+        assert ranks[rank].returncode == 0, f"rank {rank}: " + ("\n".join(errors[-6:]) or stderr[-3000:])
 
 
 def validation_medians(run: Path) -> list[float]:

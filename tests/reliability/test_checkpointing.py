@@ -119,3 +119,20 @@ def test_every_stage_gets_the_plugin_and_a_config_may_bring_its_own(tmp_path):
     cli = run_lightning_cli(["--config", str(config), "--trainer.plugins+=lightning.pytorch.plugins.TorchCheckpointIO"],
                             run=False)
     assert type(cli.trainer.strategy.checkpoint_io) is TorchCheckpointIO
+
+
+def test_a_stage_checkpoint_is_read_once_until_it_is_written_again(tmp_path, monkeypatch):
+    from vipr.stages import checkpoints
+
+    io, path = AtomicCheckpointIO(), tmp_path / "last.ckpt"
+    io.save_checkpoint({**checkpoint(1.0), checkpoints.STAGE: "rpr"}, path)
+    first = checkpoints.read_stage_checkpoint(path, "rpr", key="data.rpr_checkpoint")
+    reads = []
+    real = checkpoints.read_checkpoint
+    monkeypatch.setattr(checkpoints, "read_checkpoint", lambda *args, **kwargs: (reads.append(args), real(*args, **kwargs))[1])
+    assert checkpoints.read_stage_checkpoint(path, "rpr", key="data.rpr_checkpoint") is first and reads == []
+    # Written again, as a fit does (a new file put in place): read anew, and still checked.
+    io.save_checkpoint({**checkpoint(2.0), checkpoints.STAGE: "rpr"}, path)
+    assert checkpoints.read_stage_checkpoint(path, "rpr", key="data.rpr_checkpoint")["global_step"] == 2 and reads
+    with pytest.raises(ConfigError, match="expected one of the apr stage"):
+        checkpoints.read_stage_checkpoint(path, "apr", key="data.apr_checkpoint")

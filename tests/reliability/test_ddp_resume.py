@@ -153,13 +153,26 @@ def records(folder: Path) -> dict[int, list[dict]]:
 
 @pytest.fixture(scope="module")
 def reference(synthetic_root, tmp_path_factory):
-    """An uninterrupted DDP fit: per-rank step records, final weights, and its (filled) flow cache."""
+    """An uninterrupted DDP fit: per-rank step records, final weights, and its (filled) flow cache.
+
+    Its two ranks start as torchrun starts them, both forked from the tests' server
+    (:func:`launcher.start_ranks`), where the interrupted runs use Lightning's launcher: the
+    comparisons then also show that how the ranks were started changes nothing in the training."""
     folder = tmp_path_factory.mktemp("ddp-reference")
-    cache = folder / "cache"
-    process = start(fit_command(synthetic_root, folder / "run", cache, "--config", str(overlay(
-        folder / "steps.yaml", ("RankSteps", {"folder": str(folder)})))), folder / "stderr.txt")
-    stderr = finish(process, folder / "stderr.txt")
-    assert process.returncode == 0, stderr[-3000:]
+    cache, log = folder / "cache", folder / "stderr.txt"
+    log.write_text("")
+    ranks = launcher.start_ranks(fit_command(synthetic_root, folder / "run", cache, "--config", str(overlay(
+        folder / "steps.yaml", ("RankSteps", {"folder": str(folder)})))), 2, subprocess_env(), stderr=log)
+    try:
+        for process in ranks:
+            process.wait(timeout=240)
+            assert process.returncode == 0, log.read_text()[-3000:]
+    finally:
+        for process in ranks:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+            process.close()
     return records(folder), weights(folder / "run" / "checkpoints" / "last.ckpt"), cache
 
 

@@ -325,10 +325,11 @@ def test_the_exported_step_runs_the_stream_as_the_runtime(online_run, tmp_path):
             exported = exported if isinstance(exported, (tuple, list)) else (exported,)
             for a, b in zip(eager, exported):
                 torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
-        # The step in ONNX Runtime.
+        # The exported step, converted to ONNX as it was written (its batch dimension dynamic), in
+        # ONNX Runtime: converting the program, not the module, spares a second trace.
         path = tmp_path / "pe_step.onnx"
-        torch.onnx.export(modules["pe_step"].eval(), inputs["pe_step"], str(path), dynamo=True, verbose=False,
-                          dynamic_shapes=tuple({0: torch.export.Dim("batch")} for _ in inputs["pe_step"]))
+        program = torch.export.load(tmp_path / "torch" / manifest["programs"]["pe_step"])
+        torch.onnx.export(program, inputs["pe_step"], str(path), dynamo=True, verbose=False)
         session = onnxruntime.InferenceSession(str(path))
         feeds = {entry.name: tensor.numpy() for entry, tensor in zip(session.get_inputs(), inputs["pe_step"])}
         for a, b in zip(modules["pe_step"](*inputs["pe_step"]), session.run(None, feeds)):

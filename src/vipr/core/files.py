@@ -91,12 +91,27 @@ def atomic_save_npy(path: str | Path, array: np.ndarray) -> Path:
     return atomic_write_bytes(path, buffer.getvalue())
 
 
+# Digests already taken in this process, by the file's identity and version: a pipeline keys the
+# PE inputs of every stage built on the APR by the APR's checkpoint, a large file, and hashing it
+# again for each key cost more than the stage's own work on small data. A write or a touch
+# changes a file's ctime (which, unlike its mtime, no one can set back); a file published by
+# os.replace (atomic writes) is another inode.
+_digests: dict[tuple, str] = {}
+
+
 def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
-    """sha256 hex of a file's bytes, read in chunks."""
+    """sha256 hex of a file's bytes, read in chunks (once per process for an unchanged file)."""
+    status = os.stat(path)
+    identity = (os.path.realpath(path), status.st_dev, status.st_ino, status.st_size, status.st_mtime_ns,
+                status.st_ctime_ns)
+    if identity in _digests:
+        return _digests[identity]
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
         while block := handle.read(chunk):
             digest.update(block)
+    if os.stat(path).st_ctime_ns == status.st_ctime_ns:  # not remembered if it changed while read
+        _digests[identity] = digest.hexdigest()
     return digest.hexdigest()
 
 
