@@ -4,6 +4,7 @@ into the report with the label its spec gives, and the shipped plan's errors nam
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 import textwrap
@@ -50,9 +51,12 @@ def toy_package(tmp_path, monkeypatch):
 
 def test_a_method_of_ones_own_runs_through_the_pipeline_into_the_report(pipeline_run, toy_package, tmp_path, capsys):
     config, out = pipeline_run
-    # A copy of the shared run: its finished stages are skipped, only the toy method runs.
+    # A copy of the shared run: its finished stages are skipped, only the toy method runs. The
+    # checkpoints, large files that nothing here writes (and a fit would replace, never change in
+    # place), are hard links.
     copy = tmp_path / "runs"
-    shutil.copytree(out, copy)
+    shutil.copytree(out, copy, copy_function=lambda source, target: os.link(source, target)
+                    if source.endswith(".ckpt") else shutil.copy2(source, target))
     pipeline = yaml.safe_load(config.read_text())
     plan = {**yaml.safe_load((config.parent / pipeline["stages"]).read_text()), "toy": True}
     (tmp_path / "stages.yaml").write_text(yaml.safe_dump(plan))

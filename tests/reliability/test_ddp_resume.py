@@ -9,7 +9,10 @@ that group (both ranks and their DataLoader workers) while both ranks are held (
 after the first step of epoch 1, then runs the same command with ``--ckpt_path last``. Each
 rank's per-step losses (``RankSteps``) and the final weights must be those of one uninterrupted
 run. A second test signals rank 0 alone (``kill`` of the launcher): both ranks must stop after
-the same step. The callbacks live here and reach the ``vipr`` processes by ``class_path``
+the same step. The uninterrupted reference, the resumed run and the test of a signal before the
+first step start their two ranks as srun or torchrun does instead (each rank a process of its
+own, Lightning starting none), so both ways of starting ranks are covered, and the equal losses
+show that the way changes nothing in the training. The callbacks live here and reach the ``vipr`` processes by ``class_path``
 (``test_ddp_resume.RankSteps``): the tests' folder is on their PYTHONPATH.
 """
 
@@ -120,6 +123,32 @@ def finish(process: launcher.Command, log: Path, timeout: float = 240) -> str:
     return log.read_text()
 
 
+def start_ranks(arguments: list[str], log: Path) -> list[launcher.Command]:
+    """Start both ranks of ``python -m vipr <arguments>`` as srun or torchrun would, each a process of
+    its own (:func:`launcher.start_ranks`), their stderr into the file ``log``."""
+    if not log.exists():
+        log.write_text("")
+    return launcher.start_ranks(arguments, 2, subprocess_env(), stderr=log, new_session=True)
+
+
+def finish_ranks(ranks: list[launcher.Command], log: Path, timeout: float = 240) -> str:
+    """Wait until every rank has ended (killing them all if one outlives ``timeout``); the log."""
+    try:
+        for process in ranks:
+            try:
+                process.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                raise AssertionError(f"a rank still running after {timeout} s (deadlocked?):\n"
+                                     f"{log.read_text()[-3000:]}") from None
+    finally:
+        for process in ranks:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+            process.close()
+    return log.read_text()
+
+
 def wait_until_paused(process: launcher.Command, ready: list[Path], log: Path, timeout: float = 240) -> None:
     deadline = time.monotonic() + timeout
     while not all(path.exists() for path in ready):
@@ -160,19 +189,10 @@ def reference(synthetic_root, tmp_path_factory):
     comparisons then also show that how the ranks were started changes nothing in the training."""
     folder = tmp_path_factory.mktemp("ddp-reference")
     cache, log = folder / "cache", folder / "stderr.txt"
-    log.write_text("")
-    ranks = launcher.start_ranks(fit_command(synthetic_root, folder / "run", cache, "--config", str(overlay(
-        folder / "steps.yaml", ("RankSteps", {"folder": str(folder)})))), 2, subprocess_env(), stderr=log)
-    try:
-        for process in ranks:
-            process.wait(timeout=240)
-            assert process.returncode == 0, log.read_text()[-3000:]
-    finally:
-        for process in ranks:
-            if process.poll() is None:
-                process.kill()
-                process.wait()
-            process.close()
+    ranks = start_ranks(fit_command(synthetic_root, folder / "run", cache, "--config", str(overlay(
+        folder / "steps.yaml", ("RankSteps", {"folder": str(folder)})))), log)
+    stderr = finish_ranks(ranks, log)
+    assert [process.returncode for process in ranks] == [0, 0], stderr[-3000:]
     return records(folder), weights(folder / "run" / "checkpoints" / "last.ckpt"), cache
 
 
@@ -223,13 +243,14 @@ def test_ddp_fit_stopped_mid_epoch_by_sigterm_to_all_ranks_resumes_with_the_same
     assert "vipr: stopped by SIGTERM" in stderr
     stopped = check_stopped_mid_epoch(run, tmp_path / "interrupted", steps)
 
+    # The job's next start resumes, its ranks started as srun starts them (each a process of its own).
     resumed = tmp_path / "resumed"
     resumed.mkdir()
-    process = start(fit_command(synthetic_root, run, cache, "--config", str(overlay(
+    ranks = start_ranks(fit_command(synthetic_root, run, cache, "--config", str(overlay(
         resumed / "callbacks.yaml", ("RankSteps", {"folder": str(resumed)}))), "--ckpt_path", "last"),
         resumed / "stderr.txt")
-    stderr = finish(process, resumed / "stderr.txt")
-    assert process.returncode == 0, stderr[-3000:]
+    stderr = finish_ranks(ranks, resumed / "stderr.txt")
+    assert [process.returncode for process in ranks] == [0, 0], stderr[-3000:]
     after = records(resumed)
     for rank in (0, 1):
         assert after[rank] == [record for record in steps[rank] if record["step"] > stopped]
@@ -255,16 +276,21 @@ def test_sigterm_to_rank_0_alone_stops_both_ranks_after_the_same_step(synthetic_
 def test_sigterm_before_the_first_step_goes_through_our_handler(synthetic_root, tmp_path, reference):
     # A preemption during the set-up's sanity check: both ranks note it (no collective inside a
     # signal handler, no deadlock), take the first step together, save it and stop.
+    # Its ranks started as srun starts them, each a process of its own, and each signalled, as
+    # SLURM signals every task of the step.
     _, _, cache = reference
     run, folder = tmp_path / "run", tmp_path / "early"
     folder.mkdir()
     log = folder / "stderr.txt"
-    process = start(fit_command(synthetic_root, run, cache, "--config", str(overlay(
+    ranks = start_ranks(fit_command(synthetic_root, run, cache, "--config", str(overlay(
         folder / "callbacks.yaml", ("SanityPause", {"folder": str(folder)})))), log)
-    wait_until_paused(process, [folder / f"ready-{rank}" for rank in (0, 1)], log)
-    os.killpg(process.pid, signal.SIGTERM)
+    for rank, process in enumerate(ranks):
+        wait_until_paused(process, [folder / f"ready-{rank}"], log)
+    for process in ranks:
+        process.send_signal(signal.SIGTERM)
     (folder / "go").touch()
-    stderr = finish(process, log)
-    assert process.returncode == 128 + signal.SIGTERM and "Traceback" not in stderr, stderr[-3000:]
+    stderr = finish_ranks(ranks, log)
+    assert [process.returncode for process in ranks] == [128 + signal.SIGTERM] * 2, stderr[-3000:]
+    assert "Traceback" not in stderr, stderr[-3000:]
     assert stderr.count("vipr: stopped by SIGTERM at epoch 0, step 1") == 2, stderr[-3000:]
     assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 1
