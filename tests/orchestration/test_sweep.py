@@ -149,3 +149,11 @@ def test_local_sweep_runs_each_point_skips_finished_and_reports(synthetic_root, 
                                                               "--ckpt_path=last")
     (out / "beta=100" / DONE).unlink()
     assert run_local(sweep, out, vipr=["false"]) == 1 and not (out / "beta=100" / DONE).exists()
+
+
+def test_a_forked_point_exits_with_the_commands_status_and_its_error(tmp_path, capfd):
+    from vipr.orchestration.sweep import run_forked
+
+    assert run_forked(["fit", "--config", str(tmp_path / "missing.yaml")], {**os.environ, "WANDB_NAME": "beta=1"}) == 2
+    assert "missing.yaml" in capfd.readouterr().err
+    assert os.environ.get("WANDB_NAME") != "beta=1"  # the point's variables stayed in the point

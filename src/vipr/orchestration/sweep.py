@@ -30,7 +30,8 @@ Conventions:
 * Every point runs with ``WANDB_RUN_GROUP`` set to the sweep's name (``name:``, or the sweep
   file's name without ``sweep_`` and ``.yaml``: ``beta2``) and ``WANDB_NAME`` to the point's name: one wandb group per sweep.
 
-The local launcher runs the points one after another, each a ``vipr fit`` process. The slurm
+The local launcher runs the points one after another, each a ``vipr fit`` process forked from
+the sweep's (:func:`run_forked`). The slurm
 launcher writes one sbatch job array, one task per point, selected by ``$SLURM_ARRAY_TASK_ID``;
 SLURM sends SIGUSR1 90 s before the time limit, Lightning saves an hpc checkpoint and requeues
 the task (``--requeue``), and the requeued task resumes from it.
@@ -195,12 +196,41 @@ def write_sweep_file(sweep: Sweep, out: Path) -> None:
 
 
 # -- local -----------------------------------------------------------------------------------
+def run_forked(arguments: list[str], env: dict[str, str]) -> int:
+    """``vipr <arguments>`` in a child process forked from this one, with the environment ``env``;
+    its exit status (negative: the signal that ended it), as :func:`subprocess.run` gives it.
+
+    A point is a process of its own, so a crash or a leak ends with it, but it starts with this
+    process's imports (torch, Lightning) instead of a fresh interpreter's; on a small machine
+    those took longer than a short point's training."""
+    import multiprocessing
+
+    process = multiprocessing.get_context("fork").Process(target=_point, args=(arguments, env))
+    process.start()
+    process.join()
+    return process.exitcode
+
+
+def _point(arguments: list[str], env: dict[str, str]) -> None:
+    os.environ.clear()
+    os.environ.update(env)
+    # As a fresh `vipr <arguments>` would see it: Lightning's DDP launcher starts the other ranks
+    # by running sys.argv again.
+    sys.argv = [sys.argv[0], *arguments]
+    from vipr.orchestration.cli import main
+
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    sys.exit(code)
+
+
 def run_local(sweep: Sweep, out: Path, vipr: list[str] | None = None) -> int:
     """Run the unfinished points one after another; returns the number of failed points.
 
-    ``vipr`` is how to start the command (default: this Python's ``-m vipr``).
+    ``vipr`` is how to start the command (default: :func:`run_forked`, forked from this process;
+    ``[sys.executable, "-m", "vipr"]`` would start a fresh interpreter for each).
     """
-    vipr = vipr or [sys.executable, "-m", "vipr"]
     write_sweep_file(sweep, out)
     failed = 0
     points = sweep.points()
@@ -221,7 +251,8 @@ def run_local(sweep: Sweep, out: Path, vipr: list[str] | None = None) -> int:
         if sweep.test:
             commands.append(sweep.test_command(point, run))
         for command in commands:
-            code = subprocess.run([*vipr, *command[1:]], env=env).returncode
+            code = (run_forked(command[1:], env) if vipr is None
+                    else subprocess.run([*vipr, *command[1:]], env=env).returncode)
             if code != 0:
                 print(f"{point.name}: `{shlex.join(command[:2])}` exited with status {code}; "
                       f"run the sweep again to resume it", file=sys.stderr, flush=True)
