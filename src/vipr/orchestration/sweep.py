@@ -214,15 +214,17 @@ def run_forked(arguments: list[str], env: dict[str, str]) -> int:
 def _point(arguments: list[str], env: dict[str, str]) -> None:
     os.environ.clear()
     os.environ.update(env)
-    # As a fresh `vipr <arguments>` would see it: Lightning's DDP launcher starts the other ranks
-    # by running sys.argv again.
-    sys.argv = [sys.argv[0], *arguments]
-    from vipr.orchestration.cli import main
+    # As `python -m vipr <arguments>` runs (the command a fresh interpreter was given before):
+    # __main__ and sys.argv are the module's, from which Lightning's DDP launcher starts the
+    # other ranks. Its SystemExit carries the status.
+    import runpy
 
-    code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    sys.exit(code)
+    sys.argv = ["-m", *arguments]
+    try:
+        runpy.run_module("vipr", run_name="__main__", alter_sys=True)
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
 
 
 def run_local(sweep: Sweep, out: Path, vipr: list[str] | None = None) -> int:
