@@ -184,6 +184,16 @@ def start_ranks(arguments: list[str], ranks: int, env: dict[str, str] | None = N
             for rank in range(ranks)]
 
 
+def end_all(commands: list[Command]) -> None:
+    """Kill those of ``commands`` still running, wait for them and close every one: the other ranks
+    of a DDP run whose rank failed would wait for it in a collective."""
+    for command in commands:
+        if command.poll() is None:
+            command.kill()
+            command.wait()
+        command.close()
+
+
 def run(arguments: list[str], env: dict[str, str] | None = None, cwd: str | Path | None = None,
         timeout: float = 300, **options) -> subprocess.CompletedProcess:
     """``vipr <arguments>`` to its end, as :func:`subprocess.run` with ``capture_output=True, text=True``."""

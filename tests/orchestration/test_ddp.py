@@ -55,11 +55,7 @@ def run_ddp(command: str, args: list[str], probe_dir: Path) -> None:
             if process.returncode != 0:
                 break  # the other rank would wait for it in a collective
     finally:
-        for process in ranks:
-            if process.poll() is None:
-                process.kill()
-                process.wait()
-            process.close()
+        launcher.end_all(ranks)
     for rank, stderr in enumerate(outputs):
         # A rank's traceback ends in its error line; the last of them name what failed.
         errors = [line for line in stderr.splitlines() if "Error" in line or "error:" in line]

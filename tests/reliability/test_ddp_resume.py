@@ -141,11 +141,7 @@ def finish_ranks(ranks: list[launcher.Command], log: Path, timeout: float = 240)
                 raise AssertionError(f"a rank still running after {timeout} s (deadlocked?):\n"
                                      f"{log.read_text()[-3000:]}") from None
     finally:
-        for process in ranks:
-            if process.poll() is None:
-                process.kill()
-                process.wait()
-            process.close()
+        launcher.end_all(ranks)
     return log.read_text()
 
 
