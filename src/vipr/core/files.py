@@ -99,18 +99,24 @@ def atomic_save_npy(path: str | Path, array: np.ndarray) -> Path:
 _digests: dict[tuple, str] = {}
 
 
+def file_version(path: str | Path) -> tuple:
+    """The file at ``path`` and its version: resolved path, device, inode, size, mtime and ctime.
+    Equal tuples mean the same bytes (see above), the key of what a process remembers of a file."""
+    status = os.stat(path)
+    return (os.path.realpath(path), status.st_dev, status.st_ino, status.st_size, status.st_mtime_ns,
+            status.st_ctime_ns)
+
+
 def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
     """sha256 hex of a file's bytes, read in chunks (once per process for an unchanged file)."""
-    status = os.stat(path)
-    identity = (os.path.realpath(path), status.st_dev, status.st_ino, status.st_size, status.st_mtime_ns,
-                status.st_ctime_ns)
+    identity = file_version(path)
     if identity in _digests:
         return _digests[identity]
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
         while block := handle.read(chunk):
             digest.update(block)
-    if os.stat(path).st_ctime_ns == status.st_ctime_ns:  # not remembered if it changed while read
+    if file_version(path) == identity:  # not remembered if it changed while read
         _digests[identity] = digest.hexdigest()
     return digest.hexdigest()
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from vipr.core.errors import ConfigError
+from vipr.core.files import file_version
 from vipr.core.weights import FROM_CHECKPOINT, read_weights
 
 STAGE = "vipr_stage"
@@ -58,7 +59,7 @@ def read_stage_checkpoint(path: str | Path, stage: str, *, key: str) -> dict:
     the weights into its own network (``load_state_dict``), so only what is used is ever read."""
     if not Path(path).expanduser().is_file():
         raise ConfigError(missing_checkpoint_message(key, path, stage))
-    identity = _identity(Path(path).expanduser())
+    identity = file_version(Path(path).expanduser())
     checkpoint = _mapped.pop(identity, None)
     if checkpoint is None:
         checkpoint = read_checkpoint(path, key=key, mmap=True)
@@ -72,15 +73,11 @@ def read_stage_checkpoint(path: str | Path, stage: str, *, key: str) -> dict:
 # The checkpoints read_stage_checkpoint mapped last, by file identity and version: a pipeline reads
 # the APR's and RPR's checkpoints for the settings and weights of every stage built on them, and
 # the weights-only unpickler's pass over a checkpoint's entries is slow in Python. Its callers read
-# the dict and copy weights out of it; none changes it. Any write or touch of the file changes its
-# ctime, and os.replace (how checkpoints are written) gives another inode.
+# the dict and copy weights out of it; none changes it. A rewritten checkpoint is another
+# version (vipr.core.files.file_version).
 _MAPPED_KEPT = 8
 _mapped: dict[tuple, dict] = {}
 
-
-def _identity(path: Path) -> tuple:
-    status = path.stat()
-    return (str(path.resolve()), status.st_dev, status.st_ino, status.st_size, status.st_mtime_ns, status.st_ctime_ns)
 
 
 def stage_of_class(class_path: str | None) -> str | None:
