@@ -37,9 +37,12 @@ def seed_torch_home() -> None:
     torch.save(network.state_dict(), target)
 
 
-seed_torch_home()
-
-from vipr.synth import synth
+@pytest.fixture(scope="session", autouse=True)
+def torch_hub_cache() -> None:
+    """The generated weights in TORCH_HOME, once per process that runs tests, before its first
+    test. A fixture rather than an import-time call: pytest-xdist's controller imports this file
+    too but runs no test, and seeding there imported torch and built GoogLeNet for nothing."""
+    seed_torch_home()
 
 
 def xdist_group_of(item) -> str:
@@ -74,6 +77,8 @@ def one_torch_thread():
 @pytest.fixture(scope="session")
 def synthetic_root(tmp_path_factory) -> Path:
     """The quickstart preset at 64×48, 40 frames per sequence (2 train sequences, 1 test)."""
+    from vipr.synth import synth
+
     out = tmp_path_factory.mktemp("synthetic") / "quickstart"
     return synth(preset="quickstart", out=str(out), width=64, height=48, frames=40, progress=False, workers=1)
 
