@@ -1,8 +1,12 @@
-"""vipr.core.files: a file's digest is taken once per process and never outlives a change of the file."""
+"""vipr.core.files: a file's digest is taken once per process and never outlives a change of the file;
+an atomic write publishes a file with the mode a plain write would give it."""
 
 import hashlib
 import os
+import stat
 import time
+
+import pytest
 
 from vipr.core import files
 
@@ -30,3 +34,17 @@ def test_a_digest_is_remembered_until_the_file_changes_even_under_the_same_size_
     # A file published over it by os.replace, as the atomic writes do.
     files.atomic_write_bytes(path, b"c" * 4096)
     assert files.file_sha256(path) == hashlib.sha256(b"c" * 4096).hexdigest()
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027, 0o077])
+def test_an_atomic_write_gets_the_mode_a_new_file_gets(tmp_path, umask):
+    """mkstemp's temp files are 0o600 whatever the umask; the published report, export or cache is
+    as readable as a file ``open()`` creates (0o644 under the usual umask 022)."""
+    previous = os.umask(umask)
+    try:
+        written = files.atomic_write_json(tmp_path / "report.json", {"a": 1})
+        plain = tmp_path / "plain"
+        plain.write_bytes(b"")
+    finally:
+        os.umask(previous)
+    assert stat.S_IMODE(written.stat().st_mode) == stat.S_IMODE(plain.stat().st_mode) == 0o666 & ~umask

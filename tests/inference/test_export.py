@@ -20,6 +20,7 @@ def test_exported_programs_match_the_eager_stages(datamodule, stages, tmp_path):
     out = tmp_path / "exported"
     assert main(["export", "--pe_checkpoint", str(paths["pe"]), "--out", str(out)]) == 0
     manifest = json.loads((out / MANIFEST).read_text())
+    assert sorted(path.name for path in out.iterdir()) == sorted([*manifest["programs"].values(), MANIFEST])
     assert manifest["preprocessing"]["crop"] == CROP and manifest["preprocessing"]["flow"]["backend"] == "dis"
     assert manifest["latency_frames"] == 2 and set(manifest["programs"]) == set(NAMES)
     assert manifest["checkpoints"] == {"pe": str(paths["pe"]), "apr": str(paths["apr"]), "rpr": str(paths["rpr"])}
@@ -58,6 +59,14 @@ def test_onnx_graphs_in_onnx_runtime_match_the_eager_stages(datamodule, stages, 
     assert main(["export", "--pe_checkpoint", str(paths["pe"]), "--out", str(out), "--format", "onnx"]) == 0
     manifest = json.loads((out / MANIFEST).read_text())
     assert manifest["programs"] == {name: f"{name}.onnx" for name in NAMES}
+    # What the manifest lists is the whole export: each graph holds its weights (no .data file
+    # beside it, named after a temp file), and a copy of those files alone runs.
+    assert sorted(path.name for path in out.iterdir()) == sorted([*manifest["programs"].values(), MANIFEST])
+    copy = tmp_path / "copied"
+    copy.mkdir()
+    for name in [*manifest["programs"].values(), MANIFEST]:
+        (copy / name).write_bytes((out / name).read_bytes())
+    out = copy
     vipr = StreamingViPR.from_checkpoints(paths["pe"])
     eager = stage_modules(vipr)
     torch.manual_seed(3)

@@ -52,11 +52,38 @@ def no_space(path: str | Path) -> DiskFull:
                     "run the command again (a fit with --ckpt_path last): it goes on from the last complete write")
 
 
+def created_mode() -> int:
+    """The permission bits ``open()`` gives a new file in this process: 0o666 less its umask."""
+    try:
+        # Linux states the umask; os.umask can only read it by setting it, which another
+        # thread creating a file at that moment would see.
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return 0o666 & ~int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def temp_file_beside(path: Path) -> tuple[int, str]:
+    """``(descriptor, name)`` of a new temp file in ``path``'s folder, to be published as ``path``.
+
+    mkstemp makes it readable by its owner alone (0o600); the published file gets the mode any
+    new file of this process gets instead, so that a run's reports, exports and caches are as
+    readable to a group or a deployment account as the checkpoints beside them.
+    """
+    descriptor, name = tempfile.mkstemp(prefix=TEMP_PREFIX + path.name + ".", dir=path.parent)
+    os.fchmod(descriptor, created_mode())
+    return descriptor, name
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically (parents created); returns ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temp_name = tempfile.mkstemp(prefix=TEMP_PREFIX + path.name + ".", dir=path.parent)
+    descriptor, temp_name = temp_file_beside(path)
     try:
         with os.fdopen(descriptor, "wb") as handle:
             handle.write(data)

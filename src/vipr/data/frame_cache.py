@@ -40,7 +40,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -51,7 +50,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from vipr.core.errors import DataError
-from vipr.core.files import TEMP_PREFIX, atomic_write_json, canonical_json, text_sha256
+from vipr.core.files import TEMP_PREFIX, atomic_write_json, canonical_json, temp_file_beside, text_sha256
 from vipr.core.images import load_rgb
 from vipr.data.resumable import leave_stop_signals_to_the_trainer
 
@@ -348,7 +347,7 @@ class _ShardWriter:
         self.row_bytes = int(np.prod(self.shape[1:]))
         self.rows = 0
         path.parent.mkdir(parents=True, exist_ok=True)
-        descriptor, self.temp = tempfile.mkstemp(prefix=TEMP_PREFIX + path.name + ".", dir=path.parent)
+        descriptor, self.temp = temp_file_beside(path)
         self.handle = os.fdopen(descriptor, "wb")
         np.lib.format.write_array_header_1_0(
             self.handle, {"descr": np.lib.format.dtype_to_descr(np.dtype(np.uint8)), "fortran_order": False,

@@ -116,8 +116,12 @@ def export_onnx(vipr: StreamingViPR, out: str | Path, checkpoints: dict[str, str
         temporary = out / f".partial-{name}.onnx"
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="The tensor attributes .*_flat_weights")
+            # The weights inside the graph (external_data=False): torch's default writes them to
+            # a ``<file>.data`` beside it, named after the temp file, which the manifest does not
+            # list and a copy of the folder's graphs would leave behind. Each graph is far below
+            # protobuf's 2 GB limit (a torchvision encoder's weights are tens of MB).
             torch.onnx.export(module.eval(), inputs[name], str(temporary), dynamo=True, verbose=False,
-                              dynamic_shapes=tuple({0: Dim("batch")} for _ in inputs[name]))
+                              external_data=False, dynamic_shapes=tuple({0: Dim("batch")} for _ in inputs[name]))
         paths[name] = out / f"{name}.onnx"
         atomic_write_bytes(paths[name], temporary.read_bytes())
         temporary.unlink()
