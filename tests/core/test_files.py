@@ -5,6 +5,7 @@ import hashlib
 import os
 import stat
 import time
+from pathlib import Path
 
 import pytest
 
@@ -48,3 +49,26 @@ def test_an_atomic_write_gets_the_mode_a_new_file_gets(tmp_path, umask):
     finally:
         os.umask(previous)
     assert stat.S_IMODE(written.stat().st_mode) == stat.S_IMODE(plain.stat().st_mode) == 0o666 & ~umask
+
+
+def test_a_file_written_by_name_is_published_whole_or_not_at_all(tmp_path):
+    """atomic_write_by: torch.export.save and torch.onnx.export write a file by its name."""
+    target = tmp_path / "export" / "pe_step.onnx"
+    seen = []
+
+    def write(name):
+        seen.append(name)
+        Path(name).write_bytes(b"graph")
+
+    assert files.atomic_write_by(target, write) == target
+    # The writer's file is a temp file beside the target that ends as the target does.
+    assert Path(seen[0]).parent == target.parent and seen[0].endswith(".onnx") and seen[0] != str(target)
+    assert target.read_bytes() == b"graph" and sorted(p.name for p in target.parent.iterdir()) == ["pe_step.onnx"]
+
+    def fail_halfway(name):
+        Path(name).write_bytes(b"half a gr")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        files.atomic_write_by(target, fail_halfway)
+    assert target.read_bytes() == b"graph" and sorted(p.name for p in target.parent.iterdir()) == ["pe_step.onnx"]

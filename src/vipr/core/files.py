@@ -18,7 +18,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -67,14 +67,14 @@ def created_mode() -> int:
     return 0o666 & ~mask
 
 
-def temp_file_beside(path: Path) -> tuple[int, str]:
+def temp_file_beside(path: Path, suffix: str = "") -> tuple[int, str]:
     """``(descriptor, name)`` of a new temp file in ``path``'s folder, to be published as ``path``.
 
     mkstemp makes it readable by its owner alone (0o600); the published file gets the mode any
     new file of this process gets instead, so that a run's reports, exports and caches are as
     readable to a group or a deployment account as the checkpoints beside them.
     """
-    descriptor, name = tempfile.mkstemp(prefix=TEMP_PREFIX + path.name + ".", dir=path.parent)
+    descriptor, name = tempfile.mkstemp(prefix=TEMP_PREFIX + path.name + ".", suffix=suffix, dir=path.parent)
     os.fchmod(descriptor, created_mode())
     return descriptor, name
 
@@ -88,6 +88,31 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
         with os.fdopen(descriptor, "wb") as handle:
             handle.write(data)
             handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temp_name, path)
+    except BaseException as error:
+        Path(temp_name).unlink(missing_ok=True)
+        if is_disk_full(error):
+            raise no_space(path) from None
+        raise
+    return path
+
+
+def atomic_write_by(path: str | Path, write: Callable[[str], None]) -> Path:
+    """Publish what ``write(name)`` writes to the file ``name`` as ``path``, atomically.
+
+    For writers that take a file name rather than bytes (``torch.export.save``,
+    ``torch.onnx.export``): they write a temp file beside ``path`` that ends as ``path`` does,
+    which is fsynced and published with ``os.replace``; when ``write`` fails or is interrupted the
+    temp file goes, and ``path`` is as it was. Returns ``path``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    descriptor, temp_name = temp_file_beside(path, suffix=path.suffix)
+    os.close(descriptor)
+    try:
+        write(temp_name)
+        with open(temp_name, "rb") as handle:
             os.fsync(handle.fileno())
         os.replace(temp_name, path)
     except BaseException as error:

@@ -27,6 +27,7 @@ zone features as :func:`vipr.flow.zones.zone_features` does: the mean u and v of
 from __future__ import annotations
 
 import warnings
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -35,7 +36,7 @@ from torch.export import Dim
 
 from vipr.flow.zones import feature_size
 from vipr.inference.streaming import StreamingViPR
-from vipr.core.files import atomic_write_bytes, atomic_write_json
+from vipr.core.files import atomic_write_by, atomic_write_json
 
 NAMES = ("apr_encoder", "apr_heads", "rpr", "pe")
 #: The online PE's programs: one frame's APR head, the RPR over the last two pairs, one PE step.
@@ -113,21 +114,22 @@ def export_onnx(vipr: StreamingViPR, out: str | Path, checkpoints: dict[str, str
     out.mkdir(parents=True, exist_ok=True)
     inputs, paths = example_inputs(vipr), {}
     for name, module in stage_modules(vipr).items():
-        temporary = out / f".partial-{name}.onnx"
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="The tensor attributes .*_flat_weights")
-            # The weights inside the graph (external_data=False): torch's default writes them to
-            # a ``<file>.data`` beside it, named after the temp file, which the manifest does not
-            # list and a copy of the folder's graphs would leave behind. Each graph is far below
-            # protobuf's 2 GB limit (a torchvision encoder's weights are tens of MB).
-            torch.onnx.export(module.eval(), inputs[name], str(temporary), dynamo=True, verbose=False,
-                              external_data=False, dynamic_shapes=tuple({0: Dim("batch")} for _ in inputs[name]))
-        paths[name] = out / f"{name}.onnx"
-        atomic_write_bytes(paths[name], temporary.read_bytes())
-        temporary.unlink()
+        paths[name] = atomic_write_by(out / f"{name}.onnx", partial(write_onnx, module, inputs[name]))
     atomic_write_json(out / MANIFEST, {**manifest(vipr, checkpoints or {}), "format": "vipr-export-onnx-v1",
                                        "programs": {name: f"{name}.onnx" for name in names(vipr)}})
     return paths
+
+
+def write_onnx(module: nn.Module, inputs: tuple[torch.Tensor, ...], path: str) -> None:
+    """``module`` traced on ``inputs`` as the ONNX graph ``path``, its batch dimension dynamic."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The tensor attributes .*_flat_weights")
+        # The weights inside the graph (external_data=False): torch's default writes them to a
+        # ``<file>.data`` beside it, named after the temp file, which the manifest does not list
+        # and a copy of the folder's graphs would leave behind. Each graph is far below
+        # protobuf's 2 GB limit (a torchvision encoder's weights are tens of MB).
+        torch.onnx.export(module.eval(), inputs, path, dynamo=True, verbose=False, external_data=False,
+                          dynamic_shapes=tuple({0: Dim("batch")} for _ in inputs))
 
 
 def manifest(vipr: StreamingViPR, checkpoints: dict[str, str]) -> dict:
@@ -184,11 +186,8 @@ def export(vipr: StreamingViPR, out: str | Path, checkpoints: dict[str, str] | N
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
     for name, program in export_programs(vipr).items():
-        temporary = out / f".partial-{name}.pt2"
-        torch.export.save(program, temporary)
-        paths[name] = out / f"{name}.pt2"
-        atomic_write_bytes(paths[name], temporary.read_bytes())
-        temporary.unlink()
+        paths[name] = atomic_write_by(out / f"{name}.pt2",
+                                      lambda temporary, program=program: torch.export.save(program, temporary))
     atomic_write_json(out / MANIFEST, manifest(vipr, checkpoints or {}))
     return paths
 
