@@ -79,25 +79,6 @@ def temp_file_beside(path: Path, suffix: str = "") -> tuple[int, str]:
     return descriptor, name
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (parents created); returns ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temp_name = temp_file_beside(path)
-    try:
-        with os.fdopen(descriptor, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temp_name, path)
-    except BaseException as error:
-        Path(temp_name).unlink(missing_ok=True)
-        if is_disk_full(error):
-            raise no_space(path) from None
-        raise
-    return path
-
-
 def atomic_write_by(path: str | Path, write: Callable[[str], None]) -> Path:
     """Publish what ``write(name)`` writes to the file ``name`` as ``path``, atomically.
 
@@ -121,6 +102,11 @@ def atomic_write_by(path: str | Path, write: Callable[[str], None]) -> Path:
             raise no_space(path) from None
         raise
     return path
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (parents created); returns ``path``."""
+    return atomic_write_by(path, lambda name: Path(name).write_bytes(data))
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
