@@ -1,4 +1,5 @@
-"""What several test modules share: the expected-DataError check and a loopback HTTP server.
+"""What several test modules share: the expected-DataError check, a free loopback port and a
+loopback HTTP server.
 
 The server stands in for the sites vipr downloads from (torchvision's weights, FlowNet2-S,
 the released datasets): the real download code runs, nothing leaves the machine.
@@ -7,6 +8,7 @@ the released datasets): the real download code runs, nothing leaves the machine.
 from __future__ import annotations
 
 import http.server
+import socket
 import threading
 from contextlib import contextmanager
 from functools import partial
@@ -33,6 +35,14 @@ class QuietFiles(http.server.SimpleHTTPRequestHandler):
 
     def log_message(self, *args):
         pass
+
+
+def free_port() -> int:
+    """A loopback port nothing listens on at this moment (bound, then released): for a server a
+    test starts (DDP ranks, a live view), or as a port whose connection is refused."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
 
 
 def files_of(folder: Path):

@@ -172,11 +172,9 @@ def start_ranks(arguments: list[str], ranks: int, env: dict[str, str] | None = N
     """``vipr <arguments>`` once per DDP rank, as ``torchrun --nproc_per_node <ranks>`` starts them:
     each rank a process of its own with torchelastic's variables (Lightning then starts no
     processes itself), on a free local port. ``env`` and ``options`` as :func:`start`."""
-    import socket
+    from helpers import free_port
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     base = dict(os.environ if env is None else env)
     return [start(arguments, {**base, "TORCHELASTIC_RUN_ID": "vipr-tests", "MASTER_ADDR": "127.0.0.1",
                               "MASTER_PORT": str(port), "WORLD_SIZE": str(ranks), "LOCAL_WORLD_SIZE": str(ranks),

@@ -9,7 +9,6 @@ import io
 import json
 import os
 import re
-import socket
 import stat
 import zipfile
 from pathlib import Path
@@ -17,7 +16,7 @@ from pathlib import Path
 import pytest
 import torch
 from datasets import known_poses, write_cambridge, write_seven_scenes
-from helpers import loopback_server
+from helpers import free_port, loopback_server
 
 from vipr.core.errors import DataError
 from vipr.data import fetch as fetching
@@ -263,9 +262,7 @@ def test_a_missing_file_names_the_answer_and_the_url(server, tmp_path):
 
 
 def test_an_unreachable_server_is_one_line_naming_the_url_and_the_ways_out(tmp_path):
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     # The port is closed now: the connection is refused.
     out = tmp_path / "out"
     with pytest.raises(DataError) as error:

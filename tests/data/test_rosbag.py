@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from helpers import data_error
+from helpers import data_error, free_port
 
 from vipr.core import ros_messages
 from vipr.core.mcap_writer import McapWriter, typestore
@@ -405,15 +405,12 @@ def test_predict_serves_a_live_view_to_foxglove_on_localhost(bag_pipeline, bag_r
     """vipr predict --foxglove: a client on 127.0.0.1 sees the channels advertised and, once it
     subscribes to /vipr/pose, one message per pose (the run waits for it with --foxglove_wait_s)."""
     import json
-    import socket
     import struct
     import threading
 
     from vipr.orchestration.cli import main
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     checkpoint = str(bag_pipeline / "pe_online" / "checkpoints" / "last.ckpt")
     codes = []
     run = threading.Thread(target=lambda: codes.append(main([

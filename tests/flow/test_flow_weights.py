@@ -9,13 +9,12 @@ leaves the machine.
 from __future__ import annotations
 
 import hashlib
-import socket
 from pathlib import Path
 
 import pytest
 import torch
 from torchvision.models.optical_flow import Raft_Large_Weights, Raft_Small_Weights, raft_small
-from helpers import files_of, loopback_server
+from helpers import files_of, free_port, loopback_server
 
 from vipr.core.errors import ConfigError
 from vipr.core.files import file_sha256
@@ -84,13 +83,6 @@ def server(tmp_path, monkeypatch):
         yield root, url
 
 
-def closed_port() -> int:
-    """A loopback port with nothing listening (bound, then released)."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 # -- RAFT by torchvision's names -----------------------------------------------------------
 def test_raft_by_torchvision_name_loads_the_enum_file_from_the_hub_cache(torch_home, raft_small_file):
     cached = seed_hub_cache(SMALL_DEFAULT.url, raft_small_file)
@@ -143,7 +135,7 @@ def test_raft_offline_is_one_line_naming_the_file_and_the_enum_url(torch_home, m
     for name in ("no_proxy", "NO_PROXY"):
         monkeypatch.delenv(name, raising=False)
     # No network, also where the tests run online: every HTTPS request goes to a closed port.
-    proxy = f"http://127.0.0.1:{closed_port()}"
+    proxy = f"http://127.0.0.1:{free_port()}"
     monkeypatch.setenv("https_proxy", proxy)
     monkeypatch.setenv("HTTPS_PROXY", proxy)
     with pytest.raises(ConfigError) as error:
@@ -190,7 +182,7 @@ def test_a_known_sha256_checks_the_download(torch_home, server, raft_small_file)
 
 
 def test_flownet2s_offline_is_one_line_naming_the_file_and_the_url(torch_home):
-    url = f"http://127.0.0.1:{closed_port()}/models/{CHECKPOINT_NAME}"
+    url = f"http://127.0.0.1:{free_port()}/models/{CHECKPOINT_NAME}"
     with pytest.raises(ConfigError) as error:
         FlowNet2SBackend(url)
     message = str(error.value)

@@ -337,15 +337,12 @@ def test_the_exported_step_runs_the_stream_as_the_runtime(online_run, tmp_path):
 
 
 def test_covariances_gather_across_ranks_with_their_frames(tmp_path):
-    import socket
-
     import launcher
+    from helpers import free_port
 
     from vipr.stages.metrics import CovarianceEvaluation
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     # Two processes forked from the tests' server (tests/launcher.py), one per rank.
     ranks = [launcher.start([str(rank), "2", str(port), str(tmp_path)], script=GATHER_RANK) for rank in (0, 1)]
     for rank in ranks:

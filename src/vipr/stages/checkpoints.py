@@ -79,7 +79,6 @@ _MAPPED_KEPT = 8
 _mapped: dict[tuple, dict] = {}
 
 
-
 def stage_of_class(class_path: str | None) -> str | None:
     """The ``stage`` of the model class a config names (None: not a vipr stage, or unknown)."""
     if not class_path:
