@@ -96,6 +96,30 @@ def test_pe_fit_without_stage_runs_names_the_missing_checkpoint_and_the_command(
     assert "vipr fit --config configs/apr_nowhere.yaml" in error
 
 
+def test_a_runs_config_refits_its_weights_whether_the_caches_are_filled_or_not(pipeline_run, tmp_path):
+    """`vipr fit --config <run>/config.yaml` gives the run's weights again, on an empty cache folder
+    and on the one its first fit filled: filling a cache draws nothing from the random state the
+    training uses. The APR fills the frame cache; the vote PE computes its augmented APR views."""
+    _, out = pipeline_run
+
+    def refit(stage, *extra):
+        folder = tmp_path / f"{stage}-{len(list(tmp_path.glob(f'{stage}-*')))}"
+        assert main(["fit", "--config", str(out / stage / "config.yaml"), "--trainer.default_root_dir", str(folder),
+                     *extra]) == 0
+        return weights(folder)
+
+    def weights(folder):
+        return torch.load(folder / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+
+    cold = tmp_path / "cache"
+    # The first refit fills the empty cache folder, the second reads it.
+    for stage, extra in (("apr", ["--dataset.cache_dir", str(cold)]), ("apr", ["--dataset.cache_dir", str(cold)]),
+                         ("pe_votes", [])):
+        refitted, trained = refit(stage, *extra), weights(out / stage)
+        assert refitted.keys() == trained.keys()
+        assert all(torch.equal(refitted[key], trained[key]) for key in trained), stage
+
+
 def test_pe_refuses_another_stages_checkpoint(pipeline_run, synthetic_root, tmp_path, capsys):
     _, out = pipeline_run
     rpr = out / "rpr" / "checkpoints" / "last.ckpt"

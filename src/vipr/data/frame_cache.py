@@ -270,8 +270,11 @@ class FrameCache:
         from tqdm import tqdm
 
         frames = [(index, row, path) for index, (_, paths, _) in enumerate(missing) for row, path in enumerate(paths)]
+        # Its own generator: a loader without one draws its workers' seed from the global random
+        # state, so the run that fills the cache would train on other random numbers (augmentation,
+        # dropout) than every later run of the same seed. Decoding draws no random numbers.
         loader = DataLoader(_Decode(frames, self.short_side), batch_size=None, num_workers=num_workers,
-                            worker_init_fn=leave_stop_signals_to_the_trainer)
+                            worker_init_fn=leave_stop_signals_to_the_trainer, generator=torch.Generator())
         writer: _ShardWriter | None = None
         skipped: set[int] = set()
         try:
