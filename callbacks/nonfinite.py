@@ -54,8 +54,7 @@ class NonFiniteGuard(Callback):
         if self._bad_loss is not None:
             problem = f"loss {self._bad_loss}"
         elif "16-mixed" not in str(trainer.precision):
-            bad = [name for name, parameter in pl_module.named_parameters()
-                   if parameter.grad is not None and not bool(torch.isfinite(parameter.grad).all())]
+            bad = non_finite_gradients(pl_module)
             if bad:
                 problem = f"gradient of {', '.join(bad[:3])}{' …' if len(bad) > 3 else ''}"
         self._bad_loss = None
@@ -74,3 +73,18 @@ class NonFiniteGuard(Callback):
             raise NonFiniteError(f"{where}; {len(self.skipped)} steps skipped, more than "
                                  f"nonfinite.max_skips={self.max_skips}: stopped")
         logger.warning("%s; skipped (%d so far)", where, len(self.skipped))
+
+
+def non_finite_gradients(module: torch.nn.Module) -> list[str]:
+    """The names of ``module``'s parameters whose gradient holds a NaN or an infinity.
+
+    A NaN or an infinity anywhere makes the gradients' total 2-norm non-finite, so one norm over
+    all of them (torch's foreach kernels: one pass, no per-element mask) clears the usual step.
+    Only a non-finite total is looked into tensor by tensor, which also tells gradients whose norm
+    merely overflows float32 from one that holds a non-finite value. (A mask per tensor on every
+    step scanned a boolean copy of every gradient, a visible share of a small network's step.)
+    """
+    named = [(name, parameter.grad) for name, parameter in module.named_parameters() if parameter.grad is not None]
+    if not named or bool(torch.isfinite(torch.nn.utils.get_total_norm([grad for _, grad in named], 2.0))):
+        return []
+    return [name for name, grad in named if not bool(torch.isfinite(grad).all())]

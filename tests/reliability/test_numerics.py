@@ -8,6 +8,7 @@ import torch
 import yaml
 from reliability_helpers import tiny_config, weights
 
+from vipr.callbacks.nonfinite import non_finite_gradients
 from vipr.orchestration.cli import main
 from vipr.stages.metrics import PoseEvaluation
 from vipr.core.geometry import pose_loss, quaternion_normalize
@@ -34,6 +35,21 @@ def test_a_non_finite_step_stops_training_by_default_and_is_named(tmp_path, caps
     last = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)
     assert last["global_step"] == 8  # the checkpoint of the last good epoch (8 steps an epoch)
     assert all(torch.isfinite(value).all() for value in last["state_dict"].values())
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
+def test_the_gradient_check_names_each_non_finite_gradient_and_no_finite_one(value):
+    net = torch.nn.Sequential(torch.nn.Linear(4, 3), torch.nn.Linear(3, 2))
+    assert non_finite_gradients(net) == []  # no gradients yet
+    for parameter in net.parameters():
+        parameter.grad = torch.ones_like(parameter)
+    assert non_finite_gradients(net) == []
+    # Finite gradients whose 2-norm overflows float32 are finite.
+    net[0].weight.grad.fill_(3e38)
+    assert non_finite_gradients(net) == []
+    net[0].weight.grad[1, 2] = value
+    net[1].bias.grad[0] = value
+    assert non_finite_gradients(net) == ["0.weight", "1.bias"]
 
 
 def test_skip_leaves_weights_and_optimizer_untouched_and_goes_on(tmp_path, caplog):
