@@ -51,6 +51,21 @@ def test_an_atomic_write_gets_the_mode_a_new_file_gets(tmp_path, umask):
     assert stat.S_IMODE(written.stat().st_mode) == stat.S_IMODE(plain.stat().st_mode) == 0o666 & ~umask
 
 
+@pytest.mark.parametrize("umask", [0o022, 0o027, 0o077])
+def test_a_temp_folder_gets_the_mode_a_new_folder_gets(tmp_path, umask):
+    """mkdtemp's folders are 0o700 whatever the umask; a published dataset or cache entry is as
+    readable as a folder ``mkdir()`` creates (0o755 under the usual umask 022)."""
+    previous = os.umask(umask)
+    try:
+        folder = files.temp_folder_beside(tmp_path, prefix=".data.", suffix=".partial")
+        plain = tmp_path / "plain"
+        plain.mkdir()
+    finally:
+        os.umask(previous)
+    assert folder.parent == tmp_path and folder.name.startswith(".data.") and folder.name.endswith(".partial")
+    assert stat.S_IMODE(folder.stat().st_mode) == stat.S_IMODE(plain.stat().st_mode) == 0o777 & ~umask
+
+
 def test_a_file_written_by_name_is_published_whole_or_not_at_all(tmp_path):
     """atomic_write_by: torch.export.save and torch.onnx.export write a file by its name."""
     target = tmp_path / "export" / "pe_step.onnx"

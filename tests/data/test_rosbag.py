@@ -8,6 +8,7 @@ The bags are real ROS 2 MCAP files, written by vipr's MCAP writer and read by th
 from __future__ import annotations
 
 import shutil
+import stat
 from pathlib import Path
 
 import cv2
@@ -90,6 +91,10 @@ def test_reading_again_uses_the_extracted_frames_and_reads_no_bag(bag_root, monk
     again = read_sequences(bag_root, "rosbag", "test")
     assert [sequence.images for sequence in again] == [sequence.images for sequence in first]
     assert all(path.is_file() for path in again[0].images)
+    # The extracted frames' folder, published from a temp folder, has the mode mkdir() gives.
+    from vipr.core.files import created_mode
+
+    assert stat.S_IMODE(first[0].images[0].parent.stat().st_mode) == created_mode(folder=True)
 
 
 def test_synth_writes_bags_that_read_as_a_dataset(tmp_path):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import stat
 from pathlib import Path
 
 import cv2
@@ -199,7 +201,13 @@ def test_by_default_a_small_dataset_renders_in_this_process(tmp_path: Path, monk
     monkeypatch.setattr(generation, "ProcessPoolExecutor", no_pool)
     tiny = {"width": 32, "height": 24, "frames": 9, "progress": False}
     assert generation.POOL_MIN_FRAMES > 3 * 9
-    synth(preset="quickstart", out=str(tmp_path / "small"), seed=5, **tiny)
+    previous = os.umask(0o027)
+    try:
+        small = synth(preset="quickstart", out=str(tmp_path / "small"), seed=5, **tiny)
+    finally:
+        os.umask(previous)
+    # Published from a temp folder: as readable to the group as any folder the user makes.
+    assert stat.S_IMODE(small.stat().st_mode) == 0o750
     with pytest.raises(AssertionError, match="pool"):
         synth(preset="quickstart", out=str(tmp_path / "two"), seed=5, workers=2, **tiny)
 

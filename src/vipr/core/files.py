@@ -52,19 +52,33 @@ def no_space(path: str | Path) -> DiskFull:
                     "run the command again (a fit with --ckpt_path last): it goes on from the last complete write")
 
 
-def created_mode() -> int:
-    """The permission bits ``open()`` gives a new file in this process: 0o666 less its umask."""
+def created_mode(folder: bool = False) -> int:
+    """The permission bits a new file (``open()``, 0o666) or folder (``mkdir()``, 0o777) gets in
+    this process: those less its umask."""
+    return (0o777 if folder else 0o666) & ~process_umask()
+
+
+def process_umask() -> int:
     try:
         # Linux states the umask; os.umask can only read it by setting it, which another
         # thread creating a file at that moment would see.
         for line in Path("/proc/self/status").read_text().splitlines():
             if line.startswith("Umask:"):
-                return 0o666 & ~int(line.split()[1], 8)
+                return int(line.split()[1], 8)
     except (OSError, ValueError):
         pass
     mask = os.umask(0o022)
     os.umask(mask)
-    return 0o666 & ~mask
+    return mask
+
+
+def temp_folder_beside(parent: Path, prefix: str, suffix: str = "") -> Path:
+    """A new temp folder in ``parent``, to be published with ``os.replace`` (a dataset, a cache
+    entry). mkdtemp makes it its owner's alone (0o700); it gets the mode ``mkdir()`` gives
+    instead, so that a dataset generated on a cluster is as readable to the group as one copied there."""
+    folder = Path(tempfile.mkdtemp(prefix=prefix, suffix=suffix, dir=parent))
+    folder.chmod(created_mode(folder=True))
+    return folder
 
 
 def temp_file_beside(path: Path, suffix: str = "") -> tuple[int, str]:

@@ -53,7 +53,6 @@ import logging
 import math
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -63,7 +62,7 @@ import yaml
 
 from vipr.core.camera import Intrinsics
 from vipr.core.errors import ConfigError, DataError
-from vipr.core.files import canonical_json, is_disk_full, no_space, text_sha256
+from vipr.core.files import canonical_json, is_disk_full, no_space, temp_folder_beside, text_sha256
 from vipr.core.ros_messages import CAMERA_INFO, IMAGE_TYPES, POSE_TYPES, TF, message_pose, stamp_ns, transform_pose
 from vipr.data.layout import Split, check_root, check_split
 from vipr.data.records import Sequence
@@ -296,7 +295,7 @@ def _extract(part: BagPart, camera: BagCamera, tolerance: float, entry: Path) ->
     entry.parent.mkdir(parents=True, exist_ok=True)
     for stale in entry.parent.glob(f".tmp-{entry.name}*"):
         shutil.rmtree(stale, ignore_errors=True)
-    temp = Path(tempfile.mkdtemp(prefix=f".tmp-{entry.name}", dir=entry.parent))
+    temp = temp_folder_beside(entry.parent, prefix=f".tmp-{entry.name}")
     try:
         images, poses, intrinsics = _read_part(part, camera, temp)
         stamps, positions, quaternions, unpaired = _pair(part, camera, images, poses, tolerance)

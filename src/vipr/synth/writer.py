@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from vipr.core.errors import ViprError
+from vipr.core.files import temp_folder_beside
 
 __all__ = [
     "atomic_folder",
@@ -66,7 +67,7 @@ def atomic_folder(out: Path, overwrite: bool = False) -> Iterator[Path]:
     except OSError as error:  # a file where a parent folder should be, no permission, a full disk
         raise ViprError(f"output folder {out}: cannot create {out.parent} ({error.strerror}); "
                         "choose another --out") from None
-    temporary = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    temporary = temp_folder_beside(out.parent, prefix=f".{out.name}.", suffix=".partial")
     try:
         yield temporary
         _check_target(out, overwrite)  # again: another process may have written it meanwhile
