@@ -79,7 +79,7 @@ def non_finite_gradients(module: torch.nn.Module) -> list[str]:
     """The names of ``module``'s parameters whose gradient holds a NaN or an infinity.
 
     A NaN or an infinity anywhere makes the gradients' total 2-norm non-finite, so one norm over
-    all of them (torch's foreach kernels: one pass, no per-element mask) clears the usual step.
+    all of them (a reduction per tensor, no boolean mask) clears the usual step.
     Only a non-finite total is looked into tensor by tensor, which also tells gradients whose norm
     merely overflows float32 from one that holds a non-finite value. (A mask per tensor on every
     step scanned a boolean copy of every gradient, a visible share of a small network's step.)

@@ -387,19 +387,16 @@ class StageInputsDataModule(LightningDataModule):
                                    load_stage(self.rpr_checkpoint, RPRModule, key="data.rpr_checkpoint",
                                               map_location=self._device())])
                 device = self._device()
-                loader = frames._loader(split, shuffle=False)
-                description = f"PE inputs {split}{f' view {view}' if augment else ''}"
-                if not augment:
-                    return compute_window_predictions(*stages, loader, frames.augmentation, device, augment=False,
-                                                      description=description)
                 # Reproducible views: kornia draws its parameters from torch's global generator, so
                 # it is seeded for the view, and restored afterwards. Left at the view's seed, the
                 # stage would train on other random numbers (dropout, its stretches) in the run that
                 # computes the views than in every later run, which reads them from the cache.
-                with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-                    torch.manual_seed(1000 + view)
-                    return compute_window_predictions(*stages, loader, frames.augmentation, device, augment=True,
-                                                      description=description)
+                with torch.random.fork_rng(devices=[device] if device.type == "cuda" else [], enabled=augment):
+                    if augment:
+                        torch.manual_seed(1000 + view)
+                    return compute_window_predictions(*stages, frames._loader(split, shuffle=False),
+                                                      frames.augmentation, device, augment=augment,
+                                                      description=f"PE inputs {split}{f' view {view}' if augment else ''}")
 
             self.predictions[split] = []
             for augment, view in self._views(split):
