@@ -135,6 +135,30 @@ def test_a_validation_bias_of_the_odometry_is_removed():
     assert error(corrected) < 0.5 * error(NOISE)
 
 
+def test_an_odometry_bias_that_changes_from_piece_to_piece_is_not_removed():
+    """Held-out pieces in different places: a mean the pieces share is the RPR's and is removed;
+    means that differ from piece to piece (a place's, not the RPR's) are not, although their
+    average is many standard errors of the pooled pairs from zero."""
+    generator = torch.Generator().manual_seed(4)
+    shared = torch.tensor([0.02, 0.0, -0.01])
+    consistent = [shared + 0.005 * torch.randn(20, 3, generator=generator, dtype=torch.float64) for _ in range(6)]
+    np.testing.assert_allclose(noise_model.transferable_mean(consistent).numpy(), shared.numpy(), atol=3e-3)
+    places = torch.tensor([[0.03], [-0.02], [0.05], [-0.01], [0.04], [-0.03]], dtype=torch.float64)
+    varying = [place + 0.001 * torch.randn(20, 3, generator=generator, dtype=torch.float64) for place in places]
+    pooled = torch.cat(varying)
+    assert float(pooled.mean(0)[0]) / (float(pooled.std(0)[0]) / len(pooled) ** 0.5) > 2.5
+    assert noise_model.transferable_mean(varying).tolist() == [0.0, 0.0, 0.0]
+    # The noise model removes only what transfers, and its spread is about what it removed.
+    positions, rotations = trajectory()
+    dp, dR = exact_relative(positions, rotations)
+    p_abs, R_abs = noisy_absolute(positions, rotations, 0.5, 5.0, seed=5)
+    pieces = [(dp[i * 20:(i + 1) * 20] + varying[i].numpy(), dR[i * 20:(i + 1) * 20], dp[i * 20:(i + 1) * 20],
+               dR[i * 20:(i + 1) * 20]) for i in range(6)]
+    noise = noise_from_residuals([(p_abs, R_abs, positions, rotations)], pieces)
+    assert noise.relative_position_bias == [0.0, 0.0, 0.0]
+    np.testing.assert_allclose(noise.relative_position_std, np.sqrt((pooled ** 2).mean(0).numpy()), rtol=1e-6)
+
+
 def test_a_gap_restarts_from_the_absolute_pose():
     positions, rotations = trajectory(40)
     p_abs, R_abs = noisy_absolute(positions, rotations, 0.5, 5.0, seed=3)

@@ -9,8 +9,10 @@ The classical fusion (:mod:`vipr.baselines.ekf`) filters with it, and the online
   a white part (``1 − a``): the classical shaping-filter (state augmentation) treatment of
   coloured noise.
 * RPR (relative) errors are the process noise: per camera axis for Δp, isotropic for the
-  rotation, about their mean on the validation pairs (a constant odometry bias integrates
-  linearly, which the random-walk model cannot absorb, so it is removed before fusing).
+  rotation. A constant odometry bias integrates linearly, which the random-walk model cannot
+  absorb, so a mean error that holds across the held-out pieces is removed before fusing
+  (:func:`transferable_mean`); one that changes from piece to piece is not a constant of the
+  RPR, and removing it would add a drift of its own on a new path.
 
 Pure torch (float64), no Lightning; rotations through :mod:`vipr.core.geometry`.
 """
@@ -127,6 +129,29 @@ def ar1_plus_white(series: list[torch.Tensor]) -> tuple[float, float]:
     return phi, min(1.0, rho1 / phi)
 
 
+def transferable_mean(pieces: list[torch.Tensor], standard_errors: float = 2.0) -> torch.Tensor:
+    """``(D,)`` the mean error over pieces ``(T_i, D)`` of consecutive pairs, per component, where
+    it is more than ``standard_errors`` of its standard error from zero; 0 elsewhere.
+
+    The standard error is the cluster-robust one, with each held-out piece a cluster
+    (``k/(k−1) · Σ nᵢ² (mᵢ − m̄)² / N²`` for pieces of nᵢ pairs with means mᵢ, m̄ the mean over all N
+    pairs): the pieces lie in different places of the training paths, and an RPR whose mean error
+    changes from place to place has, for a new path, no constant bias that these pieces measure,
+    however many pairs each holds. With a single piece, pairs are the clusters (the plain standard
+    error of the mean).
+    """
+    pieces = [piece for piece in pieces if len(piece)]
+    errors = torch.cat(pieces)
+    mean = errors.mean(dim=0)
+    if len(pieces) < 2:
+        pieces = list(errors[:, None])
+    sizes = torch.tensor([len(piece) for piece in pieces], dtype=errors.dtype)[:, None]
+    deviations = torch.stack([piece.mean(dim=0) for piece in pieces]) - mean
+    count = len(pieces)
+    variance = count / max(count - 1, 1) * (sizes.square() * deviations.square()).sum(dim=0) / len(errors) ** 2
+    return torch.where(mean.abs() > standard_errors * variance.sqrt(), mean, torch.zeros_like(mean))
+
+
 def _rms(values: torch.Tensor, floor: float) -> float:
     # A floor keeps a perfect stage from giving a singular filter.
     return float(max(math.sqrt(float(values.pow(2).mean())), floor))
@@ -147,14 +172,16 @@ def noise_from_residuals(absolute: list[tuple[torch.Tensor, ...]], relative: lis
     frames = sum(len(series) for series in position_series)
     if frames < 3:
         raise DataError(f"noise estimation needs at least 3 validation frames, got {frames}")
-    dp_errors = torch.cat([dp_hat.double() - dp.double() for dp_hat, _, dp, _ in relative]) if relative else torch.zeros(0, 3)
-    dr_errors = (torch.cat([so3_log(dR.double().transpose(-1, -2) @ dR_hat.double()) for _, dR_hat, _, dR in relative])
-                 if relative else torch.zeros(0, 3))
+    dp_pieces = [dp_hat.double() - dp.double() for dp_hat, _, dp, _ in relative]
+    dr_pieces = [so3_log(dR.double().transpose(-1, -2) @ dR_hat.double()) for _, dR_hat, _, dR in relative]
+    dp_errors = torch.cat(dp_pieces) if relative else torch.zeros(0, 3)
+    dr_errors = torch.cat(dr_pieces) if relative else torch.zeros(0, 3)
     if len(dr_errors) < 3:
         raise DataError(f"noise estimation needs at least 3 validation pairs, got {len(dr_errors)}")
-    # The RPR's mean error is removed (its spread about the mean kept); the APR's is not: an APR
-    # bias on unseen frames differs from place to place, and the AR(1) part models it.
-    dp_bias, dr_bias = dp_errors.mean(dim=0), dr_errors.mean(dim=0)
+    # The RPR's mean error is removed where it holds across the pieces (its spread about what is
+    # removed kept); the APR's is not: an APR bias on unseen frames differs from place to place,
+    # and the AR(1) part models it.
+    dp_bias, dr_bias = transferable_mean(dp_pieces), transferable_mean(dr_pieces)
     position_phi, position_share = ar1_plus_white(position_series)
     rotation_phi, rotation_share = ar1_plus_white(rotation_series)
     return NoiseModel(

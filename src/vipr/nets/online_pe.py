@@ -15,7 +15,8 @@ world; rotation vector, camera frame: the APR's error is a bias along a path, no
 filter's covariance ``P (B, 6)`` (position and rotation blocks, three entries each, shared by the
 three axes of a block) and the GRU's memory ``h (B, hidden)``. One step (:meth:`OnlineFusionNet.step`):
 
-1. predict by dead reckoning with the RPR's validation bias removed: ``p⁻ = p̂ + R(q̂)(Δp − e_p)``,
+1. predict by dead reckoning with the RPR's bias removed (the part of its held-out mean error
+   that holds across pieces, :func:`vipr.core.noise.transferable_mean`): ``p⁻ = p̂ + R(q̂)(Δp − e_p)``,
    ``q⁻ = q̂ ⊗ Δq ⊗ exp(−e_θ)``; the APR error decays, ``b⁻ = φ ⊙ b``;
 2. the innovation of the APR against the prediction: ``ν_p = z_p − p⁻ − b⁻_p``,
    ``ν_θ = log(q⁻⁻¹ ⊗ z_q) − b⁻_θ``;
@@ -81,8 +82,8 @@ class OnlineFusionNet(nn.Module):
     (``innovation_scale`` m, ``rotation_scale`` rad, ``step_scale`` m, ``turn_scale`` rad), the
     error model per block (position, rotation): ``phi (2,)`` the APR error's decay per frame,
     ``bias_variance (2,)`` its correlated and ``white_variance (2,)`` its white part,
-    ``process_variance (2,)`` the RPR's error per step, and ``rpr_bias (6,)`` the RPR's mean error
-    (Δp m, rotation rad).
+    ``process_variance (2,)`` the RPR's error per step, and ``rpr_bias (6,)`` the RPR's bias
+    (Δp m, rotation rad; :func:`vipr.core.noise.transferable_mean`).
     """
 
     def __init__(self, *, hidden: int = 64, fc_hidden: int = 32, lookahead: int = 1):
