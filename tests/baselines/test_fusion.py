@@ -159,6 +159,14 @@ def test_an_odometry_bias_that_changes_from_piece_to_piece_is_not_removed():
     np.testing.assert_allclose(noise.relative_position_std, np.sqrt((pooled ** 2).mean(0).numpy()), rtol=1e-6)
 
 
+def test_the_t_quantiles_are_students():
+    # Two-sided 95 % quantiles (tables of Student's t) on both sides of the tabulated range.
+    for degrees, quantile in ((1, 12.706), (5, 2.571), (10, 2.228), (11, 2.201), (20, 2.086), (60, 2.000)):
+        assert noise_model.t_quantile_975(degrees) == pytest.approx(quantile, abs=2.5e-3)
+    with pytest.raises(ValueError):
+        noise_model.t_quantile_975(0)
+
+
 def test_a_gap_restarts_from_the_absolute_pose():
     positions, rotations = trajectory(40)
     p_abs, R_abs = noisy_absolute(positions, rotations, 0.5, 5.0, seed=3)

@@ -129,27 +129,44 @@ def ar1_plus_white(series: list[torch.Tensor]) -> tuple[float, float]:
     return phi, min(1.0, rho1 / phi)
 
 
-def transferable_mean(pieces: list[torch.Tensor], standard_errors: float = 2.0) -> torch.Tensor:
-    """``(D,)`` the mean error over pieces ``(T_i, D)`` of consecutive pairs, per component, where
-    it is more than ``standard_errors`` of its standard error from zero; 0 elsewhere.
+# Two-sided 95 % quantiles of Student's t with 1 … 10 degrees of freedom.
+_T_975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228)
 
-    The standard error is the cluster-robust one, with each held-out piece a cluster
-    (``k/(k−1) · Σ nᵢ² (mᵢ − m̄)² / N²`` for pieces of nᵢ pairs with means mᵢ, m̄ the mean over all N
-    pairs): the pieces lie in different places of the training paths, and an RPR whose mean error
-    changes from place to place has, for a new path, no constant bias that these pieces measure,
-    however many pairs each holds. With a single piece, pairs are the clusters (the plain standard
-    error of the mean).
+
+def t_quantile_975(degrees_of_freedom: int) -> float:
+    """Student's t two-sided 95 % quantile: tabulated to 10 degrees of freedom, beyond that the
+    Cornish–Fisher expansion about the normal's 1.96 (within 0.002 there)."""
+    if degrees_of_freedom < 1:
+        raise ValueError(f"degrees of freedom must be at least 1, got {degrees_of_freedom}")
+    if degrees_of_freedom <= len(_T_975):
+        return _T_975[degrees_of_freedom - 1]
+    z, nu = 1.959964, float(degrees_of_freedom)
+    return z + (z ** 3 + z) / (4 * nu) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * nu ** 2)
+
+
+def transferable_mean(pieces: list[torch.Tensor]) -> torch.Tensor:
+    """``(D,)`` the mean error over pieces ``(T_i, D)`` of consecutive pairs, per component, where
+    it differs from zero at the 5 % level; 0 elsewhere.
+
+    The test is the cluster-robust one, each held-out piece a cluster: the standard error
+    ``√(k/(k−1) · Σ nᵢ² (mᵢ − m̄)²) / N`` for k pieces of nᵢ pairs with means mᵢ (m̄ the mean over
+    all N pairs) against Student's t with k − 1 degrees of freedom, the usual treatment of few
+    clusters. The pieces lie in different places of the training paths, and an RPR whose mean
+    error changes from place to place has no constant bias for a new path, however many pairs
+    each piece holds. With a single piece, pairs are the clusters.
     """
     pieces = [piece for piece in pieces if len(piece)]
     errors = torch.cat(pieces)
     mean = errors.mean(dim=0)
     if len(pieces) < 2:
         pieces = list(errors[:, None])
+    if len(pieces) < 2:
+        return torch.zeros_like(mean)
     sizes = torch.tensor([len(piece) for piece in pieces], dtype=errors.dtype)[:, None]
     deviations = torch.stack([piece.mean(dim=0) for piece in pieces]) - mean
     count = len(pieces)
-    variance = count / max(count - 1, 1) * (sizes.square() * deviations.square()).sum(dim=0) / len(errors) ** 2
-    return torch.where(mean.abs() > standard_errors * variance.sqrt(), mean, torch.zeros_like(mean))
+    standard_error = (count / (count - 1) * (sizes.square() * deviations.square()).sum(dim=0)).sqrt() / len(errors)
+    return torch.where(mean.abs() > t_quantile_975(count - 1) * standard_error, mean, torch.zeros_like(mean))
 
 
 def _rms(values: torch.Tensor, floor: float) -> float:
