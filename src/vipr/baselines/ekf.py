@@ -66,7 +66,8 @@ class FilterModel:
         self.q_p = torch.diag(torch.tensor(noise.relative_position_std, dtype=DOUBLE) ** 2)
         self.q_r = noise.relative_rotation_std ** 2 * torch.eye(3, dtype=DOUBLE)
         self.H = torch.cat([torch.eye(POSE, dtype=DOUBLE), torch.eye(POSE, dtype=DOUBLE)], dim=1)
-        # The RPR's bias removed (what of its held-out mean error transfers, vipr.core.noise): ΔR_true = ΔR̂ exp(−e), Δp_true = Δp̂ − e_p.
+        # The RPR's bias removed (what of its held-out mean error transfers, vipr.core.noise):
+        # ΔR_true = ΔR̂ exp(−e), Δp_true = Δp̂ − e_p.
         self.dp_bias = torch.tensor(noise.relative_position_bias, dtype=DOUBLE)
         self.dR_unbias = so3_exp(-torch.tensor(noise.relative_rotation_bias, dtype=DOUBLE))
 
