@@ -158,13 +158,12 @@ def transferable_mean(pieces: list[torch.Tensor]) -> torch.Tensor:
     pieces = [piece for piece in pieces if len(piece)]
     errors = torch.cat(pieces)
     mean = errors.mean(dim=0)
-    if len(pieces) < 2:
-        pieces = list(errors[:, None])
-    if len(pieces) < 2:
+    clusters = pieces if len(pieces) > 1 else list(errors[:, None])
+    count = len(clusters)
+    if count < 2:
         return torch.zeros_like(mean)
-    sizes = torch.tensor([len(piece) for piece in pieces], dtype=errors.dtype)[:, None]
-    deviations = torch.stack([piece.mean(dim=0) for piece in pieces]) - mean
-    count = len(pieces)
+    sizes = torch.tensor([len(cluster) for cluster in clusters], dtype=errors.dtype)[:, None]
+    deviations = torch.stack([cluster.mean(dim=0) for cluster in clusters]) - mean
     standard_error = (count / (count - 1) * (sizes.square() * deviations.square()).sum(dim=0)).sqrt() / len(errors)
     return torch.where(mean.abs() > t_quantile_975(count - 1) * standard_error, mean, torch.zeros_like(mean))
 
