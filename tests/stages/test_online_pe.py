@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from vipr.baselines.ekf import fuse_sequence
 from vipr.core.consistency import (
     CHI2_3,
     COVARIANCE_COLUMNS,
@@ -17,11 +18,17 @@ from vipr.core.consistency import (
     position_consistency,
     upper_triangle,
 )
-from vipr.core.geometry import quaternion_normalize
+from vipr.core.geometry import (
+    quaternion_exp,
+    quaternion_multiply,
+    quaternion_normalize,
+    quaternion_rotate,
+    quaternion_to_matrix,
+)
 from vipr.core.noise import NoiseModel
 from vipr.stages.pe_inputs import WindowPredictions
 from vipr.stages.pe_tracks import StretchDataset, make_tracks, synthetic_apr_errors
-from vipr.nets.online_pe import OnlineFusionNet
+from vipr.nets.online_pe import OnlineFusionNet, solve_positive_definite
 from vipr.stages.online_pe import OnlinePEModule, negative_log_likelihood, pose_covariance
 from vipr.methods import label, lookahead, lookahead_text
 from vipr.methods import row as method
@@ -31,28 +38,6 @@ GATHER_RANK = Path(__file__).with_name("gather_rank.py")
 NOISE = NoiseModel(absolute_position_std=[0.8] * 3, absolute_rotation_std=0.1, relative_position_std=[0.02] * 3,
                    relative_rotation_std=0.005, position_correlation=0.9, rotation_correlation=0.7,
                    position_correlated_fraction=0.6, rotation_correlated_fraction=0.5)
-
-
-def reference_filter(z: np.ndarray, steps: np.ndarray, phi: float, bias: float, white: float, process: float):
-    """A textbook two-state Kalman filter (pose error, AR(1) APR error) along one axis, with the
-    one-step RTS smoother: filtered and lag-1 positions."""
-    F = np.diag([1.0, phi])
-    Q = np.diag([process, (1 - phi ** 2) * bias])
-    H = np.array([[1.0, 1.0]])
-    x = np.array([z[0], 0.0])
-    P = np.array([[bias + white, -bias], [-bias, bias]])
-    filtered, smoothed = [x[0]], []
-    for n in range(1, len(z)):
-        x_prior = F @ x + np.array([steps[n], 0.0])
-        P_prior = F @ P @ F.T + Q
-        K = P_prior @ H.T / (H @ P_prior @ H.T + white)
-        x_new = x_prior + (K * (z[n] - H @ x_prior)).ravel()
-        P_new = (np.eye(2) - K @ H) @ P_prior
-        C = P @ F.T @ np.linalg.inv(P_prior)
-        smoothed.append((x + C @ (x_new - x_prior))[0])
-        x, P = x_new, P_new
-        filtered.append(x[0])
-    return np.array(filtered), np.array(smoothed)
 
 
 def straight_stream(steps: int = 60, seed: int = 0):
@@ -67,22 +52,58 @@ def straight_stream(steps: int = 60, seed: int = 0):
     return z_p, identity, dp, identity.clone()
 
 
+def turning_stream(steps: int = 80, seed: int = 0):
+    """A camera that turns as it moves, noisy APR poses and noisy RPR steps: ``(truth p, truth q,
+    z_p, z_q, dp, dq)``, each ``(T, 3)`` or ``(T, 4)``."""
+    generator = torch.Generator().manual_seed(seed)
+    turns = 0.05 * torch.randn(steps, 3, generator=generator)
+    moves = torch.tensor([0.1, 0.0, 0.0]) + 0.02 * torch.randn(steps, 3, generator=generator)
+    p, q = [torch.zeros(3)], [torch.tensor([1.0, 0.0, 0.0, 0.0])]
+    for n in range(1, steps):
+        p.append(p[-1] + quaternion_rotate(q[-1], moves[n]))
+        q.append(quaternion_normalize(quaternion_multiply(q[-1], quaternion_exp(turns[n]))))
+    p, q = torch.stack(p), torch.stack(q)
+    z_p = p + 0.5 * torch.randn(steps, 3, generator=generator)
+    z_q = quaternion_normalize(quaternion_multiply(quaternion_exp(0.08 * torch.randn(steps, 3, generator=generator)), q))
+    dp = moves + 0.02 * torch.randn(steps, 3, generator=generator)
+    dq = quaternion_normalize(quaternion_multiply(quaternion_exp(turns),
+                                                  quaternion_exp(0.01 * torch.randn(steps, 3, generator=generator))))
+    return p, q, z_p, z_q, dp, dq
+
+
 @pytest.mark.parametrize("lookahead", [0, 1])
-def test_the_untrained_network_is_the_kalman_filter_of_its_error_model(lookahead):
+def test_the_untrained_network_is_the_classical_filter(lookahead):
+    """Poses and variances of the untrained network against vipr.baselines.ekf at the same lag,
+    on a turning camera (where the heading error moves the position) with an RPR bias removed."""
+    noise = NoiseModel(absolute_position_std=[0.8, 0.6, 0.7], absolute_rotation_std=0.1,
+                       relative_position_std=[0.02, 0.01, 0.03], relative_rotation_std=0.01,
+                       position_correlation=0.9, rotation_correlation=0.7, position_correlated_fraction=0.6,
+                       rotation_correlated_fraction=0.5, relative_position_bias=[0.01, 0.0, -0.005],
+                       relative_rotation_bias=[0.001, -0.002, 0.0005])
     net = OnlineFusionNet(lookahead=lookahead)
-    net.initialise(NOISE)
-    net.rpr_bias.zero_()
-    z_p, z_q, dp, dq = straight_stream()
+    net.initialise(noise)
+    _, _, z_p, z_q, dp, dq = turning_stream()
     with torch.no_grad():
-        p, _, log_variance, _ = net(z_p, z_q, dp, dq)
-    filtered, smoothed = reference_filter(z_p[0, :, 0].double().numpy(), dp[0, :, 0].double().numpy(),
-                                          0.9, 0.6 * 0.64, 0.4 * 0.64, float(net.process_variance[0]))
-    expected = filtered if lookahead == 0 else smoothed
-    np.testing.assert_allclose(p[0, :, 0].numpy(), expected, atol=2e-5)
-    assert p.shape[1] == z_p.shape[1] - lookahead and log_variance.shape == (1, p.shape[1], 6)
+        p, q, log_variance, _ = net(z_p[None], z_q[None], dp[None], dq[None])
+    positions, rotations, covariance = fuse_sequence(z_p, quaternion_to_matrix(z_q), dp[1:], quaternion_to_matrix(dq[1:]),
+                                                     noise, lag=lookahead)
+    length = len(z_p) - lookahead
+    assert p.shape == (1, length, 3) and log_variance.shape == (1, length, 6)
+    np.testing.assert_allclose(p[0].double().numpy(), positions[:length].numpy(), atol=1e-5)
+    np.testing.assert_allclose(quaternion_to_matrix(q[0]).double().numpy(), rotations[:length].numpy(), atol=1e-5)
+    expected = torch.cat([torch.diagonal(covariance[:length, 0], dim1=-2, dim2=-1),
+                          torch.diagonal(covariance[:length, 1], dim1=-2, dim2=-1)], dim=-1)
+    np.testing.assert_allclose(log_variance[0].exp().double().numpy(), expected.numpy(), rtol=1e-4)
     # The pose's variance settles below the APR's alone: the filter averages along the RPR's path.
-    variance = log_variance.exp()[0, -1, 0]
-    assert float(variance) < 0.64
+    assert float(log_variance.exp()[0, -1, 0]) < 0.64
+
+
+def test_the_written_out_solve_is_the_linear_solve():
+    generator = torch.Generator().manual_seed(0)
+    factor = torch.randn(4, 6, 6, generator=generator, dtype=torch.float64)
+    matrix = factor @ factor.transpose(-1, -2) + 0.1 * torch.eye(6, dtype=torch.float64)
+    right = torch.randn(4, 6, 5, generator=generator, dtype=torch.float64)
+    torch.testing.assert_close(solve_positive_definite(matrix, right), torch.linalg.solve(matrix, right))
 
 
 def test_the_state_carries_along_the_stream_and_step_equals_forward():
@@ -314,7 +335,7 @@ def test_the_exported_step_runs_the_stream_as_the_runtime(online_run, tmp_path):
     export(stream, tmp_path / "torch")
     manifest = json.loads((tmp_path / "torch" / "vipr_export.json").read_text())
     assert set(manifest["programs"]) == {"apr_encoder", "apr_head", "rpr", "pe_step"}
-    assert manifest["lookahead_frames"] == 1 and len(manifest["start_covariance"]) == 6
+    assert manifest["lookahead_frames"] == 1 and len(manifest["start_covariance"]) == 12
     programs = load_programs(tmp_path / "torch")
     modules, inputs = stage_modules(stream), example_inputs(stream)
     with torch.no_grad():

@@ -99,7 +99,7 @@ class DeployedFrameHead(nn.Module):
 class OnlinePEStep(nn.Module):
     """One frame of the online PE (``OnlinePEModule.streaming_step``) with the state as tensors.
 
-    Inputs: the state ``p (B, 3), q (B, 4), error (B, 6), covariance (B, 6), memory (B, hidden)``,
+    Inputs: the state ``p (B, 3), q (B, 4), error (B, 6), covariance (B, 12, 12), memory (B, hidden)``,
     then the APR's pose ``z_p (B, 3)``, ``z_q (B, 4)`` and the RPR's step ``Δp (B, 3)``, ``Δq (B, 4)``.
     Outputs: the new state (five tensors), the output pose ``p (B, 3)``, ``q (B, 4)`` and its
     covariance ``(B, 2, 3, 3)``.

@@ -169,7 +169,8 @@ def online_manifest(vipr: StreamingViPR) -> dict:
                   "last two pairs (n-2, n-1), (n-1, n), its last output is the step (n-1 → n); pe_step carries the state",
         "pe_inputs": "state (p, q, error, covariance, memory), the APR pose of frame n, the RPR step n-1 → n",
         "pe_start": "at a stream's frame 1 (frame 0 only gives the first flow pair): p = z_p, q = z_q/|z_q|, error = 0, "
-                    "covariance = start_covariance (per block [P_ee, P_eb, P_bb], position then rotation), memory = 0",
+                    "covariance = start_covariance (12 × 12, error state [δp, δθ, δb_p, δb_θ], rotations as world-frame left "
+                    "perturbations), memory = 0",
         "start_covariance": vipr.online.network.start(torch.zeros(1, 3, device=vipr.device), torch.tensor([[1.0, 0.0, 0.0, 0.0]], device=vipr.device))[3][0]
                             .tolist(),
         "memory_size": vipr.online.network.hidden,

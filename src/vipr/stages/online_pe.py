@@ -166,19 +166,15 @@ class OnlinePEModule(AbsolutePoseStage):
         return torch.sigmoid(self.apr_hypothesis_logit)
 
     # -- scales ------------------------------------------------------------------------------
-    def set_statistics(self, training: list, validation: list, noise: NoiseModel) -> None:
-        """Input scales from the clean training tracks and the APR's error scale from the held-out
-        validation tracks (the training frames' errors are the APR's own images', far smaller than
-        on a new path); then the network starts as the steady-state filter of ``noise``."""
+    def set_statistics(self, training: list, noise: NoiseModel) -> None:
+        """The motion features' scales from the clean training tracks; then the network starts as
+        the classical filter of ``noise`` (measured on the held-out frames: the training frames'
+        errors are the APR's own images', far smaller than on a new path)."""
         steps = torch.cat([track.dp[1:] for track in training])
         turns = torch.cat([quaternion_log(track.dq[1:]) for track in training])
-        position_error = torch.cat([track.z_p - track.positions for track in validation])
-        rotation_error = torch.cat([rotation_errors(track.z_q, track.quaternions) for track in validation])
         net = self.network
         net.step_scale.fill_(float(steps.norm(dim=-1).median().clamp_min(1e-3)))
         net.turn_scale.fill_(float(turns.norm(dim=-1).median().clamp_min(1e-4)))
-        net.innovation_scale.fill_(float(position_error.norm(dim=-1).median().clamp_min(0.05)))
-        net.rotation_scale.fill_(float(rotation_error.norm(dim=-1).median().clamp_min(0.01)))
         net.initialise(noise)
         self.has_statistics.fill_(True)
 
@@ -186,7 +182,7 @@ class OnlinePEModule(AbsolutePoseStage):
         if not bool(self.has_statistics):
             datamodule = self.trainer.datamodule
             noise = datamodule.noise_model()
-            self.set_statistics(datamodule.training_tracks(), datamodule.validation_tracks(), noise)
+            self.set_statistics(datamodule.training_tracks(), noise)
 
     # -- the streams -------------------------------------------------------------------------
     def run(self, batch: dict, truncate: int | None = None) -> tuple[torch.Tensor, ...]:
@@ -254,7 +250,8 @@ class OnlinePEModule(AbsolutePoseStage):
         """One frame as :meth:`OnlineFusionNet.step`, with the covariance calibrated:
         ``(state, p, q, covariance (B, 2, 3, 3))``."""
         state, p, q, log_variance = self.network.step(state, z_p, z_q, dp, dq)
-        return state, p, q, self.calibrated(pose_covariance(log_variance, state[2], self.apr_hypothesis))
+        return state, p, q, self.calibrated(pose_covariance(log_variance, self.network.apr_error(state),
+                                                            self.apr_hypothesis))
 
     def start_covariance(self, batch: int) -> torch.Tensor:
         """``(batch, 2, 3, 3)``: the calibrated covariance of a stream's first pose with lookahead 0
