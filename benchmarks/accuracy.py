@@ -62,7 +62,7 @@ QUICK_DATA = {"industry1": {"frames": 24, "width": 64, "height": 48},
 QUICK_IMAGES = {"short_side": 32, "crop": None}
 # The RPR and PE train on cached zone features / stage predictions in seconds an epoch (30 RPR
 # epochs: 8 s), the image stages take ~10 s an epoch: the small stages get many more epochs.
-QUICK_EPOCHS = {"apr": 8, "posenet": 8, "apr_lstm": 8, "rpr": 300, "pe": 60, "pe_online": 2, "e2e": 1}
+QUICK_EPOCHS = {"apr": 8, "posenet": 8, "apr_lstm": 8, "rpr": 300, "pe": 60, "pe_online": 4, "e2e": 1}
 QUICK_LOADER = {"stride": 1, "num_workers": 0}
 FULL_IMAGES: dict = {}  # the quickstart dataset section's own (short side 48, whole frames)
 FULL_EPOCHS = {"apr": 60, "posenet": 60, "apr_lstm": 60, "rpr": 300, "pe": 150, "pe_online": 4, "e2e": 5}

@@ -157,6 +157,20 @@ def test_an_odometry_bias_that_changes_from_piece_to_piece_is_not_removed():
     noise = noise_from_residuals([(p_abs, R_abs, positions, rotations)], pieces)
     assert noise.relative_position_bias == [0.0, 0.0, 0.0]
     np.testing.assert_allclose(noise.relative_position_std, np.sqrt((pooled ** 2).mean(0).numpy()), rtol=1e-6)
+    # What did not transfer is kept as a spread: the places' means, not their sampling noise.
+    np.testing.assert_allclose(noise.relative_position_bias_spread, [float(places.std())] * 3, rtol=0.02)
+
+
+def test_the_spread_of_piece_means_is_what_their_sampling_does_not_explain():
+    generator = torch.Generator().manual_seed(6)
+    # 400 pieces of 10 pairs with per-pair spread 0.01: means whose own spread is 0.02 between pieces.
+    means = 0.02 * torch.randn(400, 1, 3, generator=generator, dtype=torch.float64)
+    pieces = list(means + 0.01 * torch.randn(400, 10, 3, generator=generator, dtype=torch.float64))
+    np.testing.assert_allclose(noise_model.piece_bias_spread(pieces).numpy(), [0.02] * 3, rtol=0.1)
+    # One mean shared by all: nothing between pieces; one piece: nothing known.
+    shared = list(0.01 * torch.randn(400, 10, 3, generator=generator, dtype=torch.float64) + 0.05)
+    assert float(noise_model.piece_bias_spread(shared).max()) < 0.002
+    assert noise_model.piece_bias_spread(pieces[:1]).tolist() == [0.0, 0.0, 0.0]
 
 
 def test_the_t_quantiles_are_students():

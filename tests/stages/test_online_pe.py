@@ -19,7 +19,9 @@ from vipr.core.consistency import (
     upper_triangle,
 )
 from vipr.core.geometry import (
+    quaternion_conjugate,
     quaternion_exp,
+    quaternion_log,
     quaternion_multiply,
     quaternion_normalize,
     quaternion_rotate,
@@ -27,7 +29,7 @@ from vipr.core.geometry import (
 )
 from vipr.core.noise import NoiseModel
 from vipr.stages.pe_inputs import WindowPredictions
-from vipr.stages.pe_tracks import StretchDataset, make_tracks, synthetic_apr_errors
+from vipr.stages.pe_tracks import StretchDataset, make_tracks, synthetic_apr_errors, synthetic_rpr_bias
 from vipr.nets.online_pe import OnlineFusionNet, solve_positive_definite
 from vipr.stages.online_pe import OnlinePEModule, negative_log_likelihood, pose_covariance
 from vipr.methods import label, lookahead, lookahead_text
@@ -203,6 +205,22 @@ def test_synthetic_apr_errors_follow_the_measured_model():
     torch.testing.assert_close(again, first)
     # Each stretch's size is the measured one times a factor in [1/2, 2].
     assert 0.35 < min(sizes) and max(sizes) < 3.5 and 0.5 < np.median(sizes) / (0.8 * 3 ** 0.5) < 2.0
+
+
+def test_each_synthetic_stretch_has_an_rpr_bias_of_the_pieces_spread():
+    spread = dict(relative_position_bias_spread=[0.01, 0.0, 0.02], relative_rotation_bias_spread=[0.0, 0.003, 0.0])
+    noise = NoiseModel(**{**NOISE.as_dict(), **spread})
+    _, _, _, _, dp, dq = turning_stream(20)
+    biases = []
+    for seed in range(400):
+        biased_p, biased_q = synthetic_rpr_bias(dp, dq, torch.Generator().manual_seed(seed), noise)
+        offset = biased_p - dp
+        # One bias a stretch, the same at every step; the rotation on the right of each step.
+        torch.testing.assert_close(offset, offset[:1].expand_as(offset))
+        turn = quaternion_log(quaternion_multiply(quaternion_conjugate(dq), biased_q))
+        torch.testing.assert_close(turn, turn[:1].expand_as(turn), atol=1e-6, rtol=0)
+        biases.append(torch.cat([offset[0], turn[0]]))
+    np.testing.assert_allclose(torch.stack(biases).std(0).numpy(), [0.01, 0.0, 0.02, 0.0, 0.003, 0.0], atol=1.5e-3)
 
 
 def test_stretches_are_a_function_of_seed_epoch_and_index():

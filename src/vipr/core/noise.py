@@ -52,6 +52,10 @@ class NoiseModel:
             and mean rotation error (rotation vector, rad, ``log(ΔR_trueᵀ ΔR̂)``) on the validation
             pairs, subtracted from every relative pose before fusing; the two ``*_std`` are the
             spread about these means.
+        relative_position_bias_spread, relative_rotation_bias_spread: how much the RPR's mean
+            error changes from one held-out piece to the next (the standard deviation of the
+            pieces' means beyond their sampling error, :func:`piece_bias_spread`): on a new path
+            the RPR has a mean error of about this size that no filter knows (m, rad per pair).
         source: where the figures come from (e.g. ``validation windows of runs/x/apr``).
         samples: frames (APR) they were measured on.
     """
@@ -66,6 +70,8 @@ class NoiseModel:
     rotation_correlated_fraction: float = 0.0
     relative_position_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     relative_rotation_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    relative_position_bias_spread: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    relative_rotation_bias_spread: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     source: str = "given"
     samples: int = 0
 
@@ -74,12 +80,17 @@ class NoiseModel:
 
     def check(self) -> None:
         if any(len(values) != 3 for values in (self.absolute_position_std, self.relative_position_std,
-                                               self.relative_position_bias, self.relative_rotation_bias)):
+                                               self.relative_position_bias, self.relative_rotation_bias,
+                                               self.relative_position_bias_spread,
+                                               self.relative_rotation_bias_spread)):
             raise ConfigError("noise model: per-axis standard deviations and biases need 3 values (x, y, z)")
         values = [*self.absolute_position_std, self.absolute_rotation_std, *self.relative_position_std,
                   self.relative_rotation_std]
         if not all(math.isfinite(value) and value > 0 for value in values):
             raise ConfigError(f"noise model: standard deviations must be finite and > 0, got {values}")
+        spreads = [*self.relative_position_bias_spread, *self.relative_rotation_bias_spread]
+        if not all(math.isfinite(value) and value >= 0 for value in spreads):
+            raise ConfigError(f"noise model: bias spreads must be finite and >= 0, got {spreads}")
         for value in (self.position_correlation, self.rotation_correlation, self.position_correlated_fraction,
                       self.rotation_correlated_fraction):
             if not 0.0 <= value <= 1.0:
@@ -168,6 +179,20 @@ def transferable_mean(pieces: list[torch.Tensor]) -> torch.Tensor:
     return torch.where(mean.abs() > t_quantile_975(count - 1) * standard_error, mean, torch.zeros_like(mean))
 
 
+def piece_bias_spread(pieces: list[torch.Tensor]) -> torch.Tensor:
+    """``(D,)`` the standard deviation of the pieces' mean errors ``(T_i, D)`` beyond what their
+    sampling alone gives: ``√max(0, var(mᵢ) − mean(sᵢ² / nᵢ))`` for k ≥ 2 pieces of nᵢ pairs with
+    means mᵢ and spreads sᵢ (the between-piece part of a one-way random-effects model); 0 with
+    fewer than two pieces of two pairs."""
+    pieces = [piece for piece in pieces if len(piece) >= 2]
+    if len(pieces) < 2:
+        width = pieces[0].shape[-1] if pieces else 3
+        return torch.zeros(width, dtype=torch.float64)
+    means = torch.stack([piece.mean(dim=0) for piece in pieces])
+    sampling = torch.stack([piece.var(dim=0) / len(piece) for piece in pieces]).mean(dim=0)
+    return (means.var(dim=0) - sampling).clamp_min(0.0).sqrt()
+
+
 def _rms(values: torch.Tensor, floor: float) -> float:
     # A floor keeps a perfect stage from giving a singular filter.
     return float(max(math.sqrt(float(values.pow(2).mean())), floor))
@@ -211,5 +236,7 @@ def noise_from_residuals(absolute: list[tuple[torch.Tensor, ...]], relative: lis
         position_correlation=position_phi, rotation_correlation=rotation_phi,
         position_correlated_fraction=position_share, rotation_correlated_fraction=rotation_share,
         relative_position_bias=[float(v) for v in dp_bias], relative_rotation_bias=[float(v) for v in dr_bias],
+        relative_position_bias_spread=[float(v) for v in piece_bias_spread(dp_pieces)],
+        relative_rotation_bias_spread=[float(v) for v in piece_bias_spread(dr_pieces)],
         source=source, samples=frames,
     )

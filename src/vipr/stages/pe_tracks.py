@@ -17,7 +17,10 @@ where it is far better than on a new path (docs/design.md §1):
   slowly varying error drawn from the APR's error model measured on the held-out validation
   frames, each stretch's sizes and correlation time scaled by a random factor
   (:func:`synthetic_apr_errors`, the project's own remedy): the APR's errors on frames it never
-  trained on, not on its own training images, are what the fusion meets on a new path.
+  trained on, not on its own training images, are what the fusion meets on a new path;
+* and then their RPR steps get a mean error of their own, drawn per stretch from how much the
+  RPR's mean error changes from one held-out piece to the next (:func:`synthetic_rpr_bias`): on a
+  new path the RPR's bias is not the one the error model removed, and the filter does not know it.
 
 Validation and test serve whole tracks, one per batch, in order.
 """
@@ -163,6 +166,19 @@ def synthetic_apr_errors(positions: torch.Tensor, quaternions: torch.Tensor, gen
     return positions + error[:, :3], z_q
 
 
+def synthetic_rpr_bias(dp: torch.Tensor, dq: torch.Tensor, generator: torch.Generator, noise: NoiseModel
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The RPR's steps ``(T, 3)``, ``(T, 4)`` with a mean error of their own, as on a new path: one
+    draw per stretch from a normal of the spread of the held-out pieces' means
+    (``noise.relative_*_bias_spread``), added to every Δp and applied on the right of every Δq
+    (the error convention of :mod:`vipr.core.noise`)."""
+    spread = torch.tensor([*noise.relative_position_bias_spread, *noise.relative_rotation_bias_spread],
+                          dtype=dp.dtype)
+    bias = spread * torch.randn(6, generator=generator).to(dp.dtype)
+    turned = quaternion_multiply(dq, quaternion_exp(bias[3:]).expand_as(dq))
+    return dp + bias[:3], quaternion_normalize(turned)
+
+
 class StretchDataset(Dataset):
     """``size`` random stretches of ``length`` frames a training epoch (see the module docstring);
     ``length`` is cut to the longest training track's where every track is shorter."""
@@ -192,6 +208,8 @@ class StretchDataset(Dataset):
         stretch = track.slice(start, start + self.length)
         if float(torch.rand((), generator=generator)) < self.synthetic_fraction:
             stretch.z_p, stretch.z_q = synthetic_apr_errors(stretch.positions, stretch.quaternions, generator, self.noise)
+            if self.noise is not None:
+                stretch.dp, stretch.dq = synthetic_rpr_bias(stretch.dp, stretch.dq, generator, self.noise)
         return stretch.as_item()
 
 
