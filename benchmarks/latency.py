@@ -58,8 +58,10 @@ from vipr.inference import InputSettings, StreamingViPR
 from vipr.inference.online import StreamingOnlinePE, open_stream
 from vipr.inference.streaming import streaming_threads
 from vipr.inference.window import WindowViPR
+from vipr.methods import get as method_of
 from vipr.orchestration.commands import TOOLS, tool_parser
 from vipr.orchestration.lightning_cli import run_lightning_cli
+from vipr.orchestration.pipeline import dataset_yaml
 from vipr.orchestration.plan import read_plan
 
 CONFIGS = Path(__file__).parents[1] / "configs"
@@ -79,15 +81,22 @@ def pipeline_options(path: Path):
         return parser.instantiate_classes(parser.parse_args(["--config", str(path)]))
 
 
-def stage_module(plan, arguments: list[str]):
-    """The (untrained) model of a stage plan, instantiated by vipr's LightningCLI like ``vipr fit``."""
+def stage_module(stage: str, plan, arguments: list[str], dataset):
+    """The (untrained) model of a stage plan, instantiated by vipr's LightningCLI like ``vipr fit``,
+    with the pipeline's dataset section as the pipeline gives it to its stages (recipes name none)."""
     configs = [argument for config in plan.configs for argument in ("--config", str(config))]
     with tempfile.TemporaryDirectory() as folder, warnings.catch_warnings():
         # This script's own command line is not LightningCLI's: it is given its arguments.
         warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
         warnings.simplefilter("ignore", DeprecationWarning)
-        cli = run_lightning_cli([*configs, "--config", str(CONFIGS / "overlays" / "cpu.yaml"), *plan.arguments,
-                                 *arguments, "--trainer.default_root_dir", folder], run=False)
+        section = Path(folder) / "dataset.yaml"
+        section.write_text(dataset_yaml(dataset))
+        # A PE's data module names the runs it reads; untrained timing reads none of them.
+        method = method_of(stage)
+        inputs = [argument for source in method.built_on if method.checkpoints
+                  for argument in (f"--{method.checkpoints}.init_args.{source}_checkpoint", str(Path(folder) / source))]
+        cli = run_lightning_cli([*configs, "--dataset", str(section), "--config", str(CONFIGS / "overlays" / "cpu.yaml"),
+                                 *inputs, *plan.arguments, *arguments, "--trainer.default_root_dir", folder], run=False)
     return cli.model.eval()
 
 
@@ -102,7 +111,8 @@ def untrained(size: str, device: str, overlap: bool, online: bool = False) -> St
     pe_stage = "pe_online" if online else "pe"
     if pe_stage not in plans:
         raise SystemExit(f"{PIPELINES[size]}: its stage plan has no {pe_stage} stage")
-    apr, rpr, pe = (stage_module(plans[stage], UNTRAINED.get(stage, [])) for stage in ("apr", "rpr", pe_stage))
+    apr, rpr, pe = (stage_module(stage, plans[stage], UNTRAINED.get(stage, []), options.dataset)
+                    for stage in ("apr", "rpr", pe_stage))
     dataset = options.dataset
     flow = dataset.flow
     if (flow.backend or default_backend_name(flow.weights)) != "dis":

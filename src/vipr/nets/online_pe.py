@@ -57,6 +57,7 @@ from vipr.core.geometry import (
     quaternion_normalize,
     quaternion_rotate,
     quaternion_to_matrix,
+    skew,
 )
 from vipr.core.noise import NoiseModel
 
@@ -74,13 +75,6 @@ START_VARIANCE = (1e4, 1.0)
 State = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 
 
-def skew(vector: torch.Tensor) -> torch.Tensor:
-    """``(B, 3, 3)`` cross-product matrices of ``(B, 3)`` vectors (stacked, so that it exports)."""
-    x, y, z = vector.unbind(-1)
-    zero = torch.zeros_like(x)
-    return torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).view(-1, 3, 3)
-
-
 def solve_positive_definite(matrix: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     """``X = A⁻¹ B`` for symmetric positive-definite ``A (B, n, n)`` and ``B (B, n, k)``.
 
@@ -95,6 +89,11 @@ def solve_positive_definite(matrix: torch.Tensor, right: torch.Tensor) -> torch.
         # Every row loses its column j (row j itself becomes zero), then row j is the pivot row.
         augmented = augmented - augmented[:, :, j:j + 1] * pivot + unit[:, j:j + 1] * pivot
     return augmented[:, :, size:]
+
+
+def _measured(matrix: torch.Tensor) -> torch.Tensor:
+    """``H M`` for ``H = [I I]`` (6 × 12) and ``M (B, 12, k)``: the two halves of the rows summed."""
+    return matrix[:, :POSE] + matrix[:, POSE:]
 
 
 class OnlineFusionNet(nn.Module):
@@ -195,26 +194,28 @@ class OnlineFusionNet(nn.Module):
         dq = quaternion_normalize(quaternion_multiply(quaternion_normalize(dq), quaternion_exp(-self.rpr_bias[3:])))
         z_q = quaternion_normalize(z_q)
         # 1. Predict.
-        moved = quaternion_rotate(q, dp)
+        R = quaternion_to_matrix(q)
+        moved = (R @ dp[:, :, None])[..., 0]
         p_prior = p + moved
         q_prior = quaternion_normalize(quaternion_multiply(q, dq))
         error_prior = self.phi * error
         F = torch.eye(STATE, dtype=p.dtype, device=p.device).repeat(batch, 1, 1)
         F[:, :3, 3:6] = -skew(moved)
         F[:, 6:, 6:] = torch.diag(self.phi)
-        R = quaternion_to_matrix(q)
-        process_position = R @ torch.diag(self.process_variance[:3]) @ R.transpose(-1, -2)
-        process_rotation = torch.diag(self.process_variance[3:]).expand(batch, 3, 3)
-        bias_process = torch.diag((1.0 - self.phi ** 2) * self.bias_variance).expand(batch, 6, 6)
         propagated = F @ covariance @ F.transpose(-1, -2)
+        # Q per block (B, 12, 12): the RPR's Δp error turned into world axes, its rotation error, the APR error's.
+        zero = torch.zeros(batch, STATE, STATE, dtype=p.dtype, device=p.device)
+        process_position, process_rotation = zero.clone(), zero.clone()
+        process_position[:, :3, :3] = R @ torch.diag(self.process_variance[:3]) @ R.transpose(-1, -2)
+        process_rotation[:, 3:6, 3:6] = torch.diag(self.process_variance[3:])
+        fixed = propagated + torch.block_diag(torch.zeros(POSE, POSE, dtype=p.dtype, device=p.device),
+                                              torch.diag((1.0 - self.phi ** 2) * self.bias_variance))
         # 2. The innovation, and its covariance under the average error model (the GRU's input).
         nu = torch.cat([z_p - p_prior - error_prior[:, :3],
                         quaternion_log(quaternion_normalize(quaternion_multiply(z_q, quaternion_conjugate(q_prior))))
                         - error_prior[:, 3:]], dim=-1)
-        base = self._innovation_covariance(propagated, process_position, process_rotation, bias_process,
-                                           torch.zeros(batch, 2, dtype=p.dtype, device=p.device),
-                                           torch.zeros(batch, POSE, dtype=p.dtype, device=p.device))[1]
-        spread = torch.diagonal(base, dim1=-2, dim2=-1)
+        spread = torch.diagonal(_measured(_measured(fixed + process_position + process_rotation).transpose(-1, -2)),
+                                dim1=-2, dim2=-1) + self.white_variance
         whitened = nu / spread.sqrt()
         features = torch.cat([whitened, whitened.view(batch, 2, 3).square().mean(-1),
                               dp / self.step_scale, quaternion_log(dq) / self.turn_scale,
@@ -223,11 +224,12 @@ class OnlineFusionNet(nn.Module):
         # 3. The noise for this frame.
         h = self.cell(features, h)
         out = self.head(h)
-        prior, innovation = self._innovation_covariance(propagated, process_position, process_rotation, bias_process,
-                                                        out[:, PROCESS], out[:, MEASUREMENT])
+        scale = out[:, PROCESS].exp()
+        prior = fixed + process_position * scale[:, :1, None] + process_rotation * scale[:, 1:, None]
         white = torch.diag_embed(self.white_variance * out[:, MEASUREMENT].exp())
+        measured = _measured(prior)  # H P⁻ (B, 6, 12)
+        innovation = _measured(measured.transpose(-1, -2)) + white  # S = H P⁻ Hᵀ + s_W W (B, 6, 6)
         # 4. Update: Kᵀ = S⁻¹ H P⁻ and S⁻¹ ν in one solve (and S⁻¹ Gᵀ for the smoother).
-        measured = prior[:, :POSE] + prior[:, POSE:]  # H P⁻ (B, 6, 12)
         smoother = None
         columns = [measured, nu[:, :, None]]
         if self.lookahead == 1:
@@ -251,22 +253,6 @@ class OnlineFusionNet(nn.Module):
         p_out = p + back[:, :3]
         q_out = quaternion_normalize(quaternion_multiply(quaternion_exp(back[:, 3:6]), q))
         return state, p_out, q_out, torch.log(self._pose_variance(q_out, smoothed)) + out[:, VARIANCES]
-
-    def _innovation_covariance(self, propagated, process_position, process_rotation, bias_process,
-                               process_scale, measurement_scale) -> tuple[torch.Tensor, torch.Tensor]:
-        """The prior covariance ``P⁻ = F P Fᵀ + s_Q Q (B, 12, 12)`` and ``S = H P⁻ Hᵀ + s_W W (B, 6, 6)``."""
-        scale = process_scale.exp()
-        process = torch.cat([
-            torch.cat([process_position * scale[:, :1, None], torch.zeros_like(process_position),
-                       torch.zeros_like(bias_process[:, :3])], dim=-1),
-            torch.cat([torch.zeros_like(process_position), process_rotation * scale[:, 1:, None],
-                       torch.zeros_like(bias_process[:, :3])], dim=-1),
-            torch.cat([torch.zeros_like(bias_process), bias_process], dim=-1)], dim=1)
-        prior = propagated + process
-        measured = prior[:, :POSE] + prior[:, POSE:]
-        innovation = measured[:, :, :POSE] + measured[:, :, POSE:] + torch.diag_embed(self.white_variance
-                                                                                      * measurement_scale.exp())
-        return prior, innovation
 
     def forward(self, z_p: torch.Tensor, z_q: torch.Tensor, dp: torch.Tensor, dq: torch.Tensor,
                 truncate: int | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
