@@ -18,6 +18,7 @@ from vipr.core.consistency import (
     position_consistency,
     upper_triangle,
 )
+from vipr.core.errors import ConfigError
 from vipr.core.geometry import (
     quaternion_conjugate,
     quaternion_exp,
@@ -164,6 +165,13 @@ def test_the_hypothesis_weights_learn_at_their_own_rate_and_old_checkpoints_have
     older = OnlinePEModule(hidden=8, fc_hidden=4)
     assert older.load_state_dict(state, strict=True) is not None
     assert float(older.apr_hypothesis.detach().max()) < 1e-9
+
+
+def test_a_checkpoint_of_the_decoupled_filter_is_refused_by_name():
+    state = OnlinePEModule(hidden=8, fc_hidden=4).state_dict()
+    state["network.phi"] = torch.zeros(2)  # the earlier filter's one figure per block
+    with pytest.raises(ConfigError, match="earlier, decoupled filter"):
+        OnlinePEModule(hidden=8, fc_hidden=4).load_state_dict(state)
 
 
 def test_tracks_pair_each_frame_with_the_step_into_it():

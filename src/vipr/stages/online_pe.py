@@ -91,6 +91,16 @@ def _without_hypothesis(state_dict, prefix, *_) -> None:
     state_dict.setdefault(prefix + "apr_hypothesis_logit", torch.full((2,), -30.0))
 
 
+def _refuse_the_decoupled_filter(state_dict, prefix, *_) -> None:
+    """A checkpoint of the earlier online PE (independent position and rotation blocks, one error
+    figure per block) has no weights for the coupled filter's network: a clear error, not a
+    mismatch of tensor sizes."""
+    phi = state_dict.get(prefix + "network.phi")
+    if phi is not None and phi.shape != (6,):
+        raise ConfigError("this online PE checkpoint is of the earlier, decoupled filter (before vipr's coupled "
+                          "online PE); train the pe_online stage again (vipr pipeline --redo '[pe_online]')")
+
+
 class OnlinePEModule(AbsolutePoseStage):
     """The online PE (see the module docstring).
 
@@ -140,6 +150,7 @@ class OnlinePEModule(AbsolutePoseStage):
         # The logit of the weight w of the "APR is right" hypothesis, per block (module docstring).
         self.apr_hypothesis_logit = torch.nn.Parameter(torch.zeros(2))
         self._register_load_state_dict_pre_hook(_without_hypothesis)
+        self._register_load_state_dict_pre_hook(_refuse_the_decoupled_filter)
         self.register_buffer("has_statistics", torch.zeros((), dtype=torch.bool))
         self.evaluation = CovarianceEvaluation()
         self._validation_nees: list[torch.Tensor] = []
