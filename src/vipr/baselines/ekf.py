@@ -54,22 +54,16 @@ class FilterModel:
     """The matrices of :mod:`vipr.baselines.ekf`'s model, from a :class:`NoiseModel`."""
 
     def __init__(self, noise: NoiseModel):
-        noise.check()
-        var_p = torch.tensor(noise.absolute_position_std, dtype=DOUBLE) ** 2
-        var_r = torch.full((3,), noise.absolute_rotation_std ** 2, dtype=DOUBLE)
-        share = torch.tensor([noise.position_correlated_fraction] * 3 + [noise.rotation_correlated_fraction] * 3,
-                             dtype=DOUBLE)
-        variance = torch.cat([var_p, var_r])
-        self.phi = torch.tensor([noise.position_correlation] * 3 + [noise.rotation_correlation] * 3, dtype=DOUBLE)
-        self.bias_var = share * variance
-        self.white = torch.diag((1 - share) * variance + 1e-10)
-        self.q_p = torch.diag(torch.tensor(noise.relative_position_std, dtype=DOUBLE) ** 2)
-        self.q_r = noise.relative_rotation_std ** 2 * torch.eye(3, dtype=DOUBLE)
+        terms = noise.filter_terms()
+        self.phi, self.bias_var = terms["phi"], terms["bias_variance"]
+        self.white = torch.diag(terms["white_variance"])
+        self.q_p = torch.diag(terms["process_variance"][:3])
+        self.q_r = torch.diag(terms["process_variance"][3:])
         self.H = torch.cat([torch.eye(POSE, dtype=DOUBLE), torch.eye(POSE, dtype=DOUBLE)], dim=1)
         # The RPR's bias removed (what of its held-out mean error transfers, vipr.core.noise):
         # ΔR_true = ΔR̂ exp(−e), Δp_true = Δp̂ − e_p.
-        self.dp_bias = torch.tensor(noise.relative_position_bias, dtype=DOUBLE)
-        self.dR_unbias = so3_exp(-torch.tensor(noise.relative_rotation_bias, dtype=DOUBLE))
+        self.dp_bias = terms["rpr_bias"][:3]
+        self.dR_unbias = so3_exp(-terms["rpr_bias"][3:])
 
     def start(self, p: torch.Tensor, R: torch.Tensor) -> Estimate:
         """A vague prior at the APR's pose; the first measurement update sets the pose."""

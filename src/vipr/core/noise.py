@@ -78,6 +78,25 @@ class NoiseModel:
     def as_dict(self) -> dict:
         return asdict(self)
 
+    def filter_terms(self) -> dict[str, torch.Tensor]:
+        """The filters' per-component terms (position x, y, z, rotation x, y, z), ``(6,)`` float64
+        each: ``phi`` the APR error's AR(1) coefficient, ``bias_variance`` and ``white_variance``
+        its correlated and white parts, ``process_variance`` the RPR's error per step (Δp per
+        camera axis, rotation) and ``rpr_bias`` what is removed from each relative pose. One
+        source for the EKF (:mod:`vipr.baselines.ekf`) and the online PE (:mod:`vipr.nets.online_pe`)."""
+        self.check()
+        double = torch.float64
+        variance = torch.tensor([*(s * s for s in self.absolute_position_std), *[self.absolute_rotation_std ** 2] * 3],
+                                dtype=double)
+        share = torch.tensor([self.position_correlated_fraction] * 3 + [self.rotation_correlated_fraction] * 3,
+                             dtype=double)
+        return {"phi": torch.tensor([self.position_correlation] * 3 + [self.rotation_correlation] * 3, dtype=double),
+                "bias_variance": share * variance,
+                "white_variance": (1 - share) * variance + 1e-10,
+                "process_variance": torch.tensor([*(s * s for s in self.relative_position_std),
+                                                  *[self.relative_rotation_std ** 2] * 3], dtype=double),
+                "rpr_bias": torch.tensor([*self.relative_position_bias, *self.relative_rotation_bias], dtype=double)}
+
     def check(self) -> None:
         if any(len(values) != 3 for values in (self.absolute_position_std, self.relative_position_std,
                                                self.relative_position_bias, self.relative_rotation_bias,

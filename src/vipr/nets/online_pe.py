@@ -132,16 +132,9 @@ class OnlineFusionNet(nn.Module):
 
     @torch.no_grad()
     def initialise(self, noise: NoiseModel) -> None:
-        """The error model of the filter the network starts as: :class:`vipr.baselines.ekf.FilterModel`'s."""
-        noise.check()
-        variance = torch.tensor([*(s * s for s in noise.absolute_position_std), *[noise.absolute_rotation_std ** 2] * 3])
-        share = torch.tensor([noise.position_correlated_fraction] * 3 + [noise.rotation_correlated_fraction] * 3)
-        self.phi.copy_(torch.tensor([noise.position_correlation] * 3 + [noise.rotation_correlation] * 3))
-        self.bias_variance.copy_(share * variance)
-        self.white_variance.copy_((1.0 - share) * variance + 1e-10)
-        self.process_variance.copy_(torch.tensor([*(s * s for s in noise.relative_position_std),
-                                                  *[noise.relative_rotation_std ** 2] * 3]))
-        self.rpr_bias.copy_(torch.tensor([*noise.relative_position_bias, *noise.relative_rotation_bias]))
+        """The error model of the filter the network starts as (:meth:`NoiseModel.filter_terms`, as the EKF's)."""
+        for name, value in noise.filter_terms().items():
+            getattr(self, name).copy_(value)
 
     def start(self, z_p: torch.Tensor, z_q: torch.Tensor) -> State:
         """The state at a stream's first frame: the filter's prior (:data:`START_VARIANCE` on the
