@@ -25,8 +25,9 @@ loop (so that a busy shared machine slows all of them alike):
 
 ``--online`` times the online PE instead (the quickstart plan's ``pe_online`` stage,
 :class:`~vipr.inference.online.StreamingOnlinePE`; also chosen by an online PE's ``--pe-checkpoint``):
-a push is one encoder forward beside one flow, then frame n's APR head, the RPR over the last two
-pairs and one PE step (``heads_rpr_ms``, ``pe_ms``: those alone); it has no window to recompute.
+a push is one encoder forward beside the flow, the RPR over the last two pairs and the PE step's
+prediction (with overlap), then frame n's APR head and the step's update (``heads_rpr_ms``,
+``pe_ms``: the head, the RPR and the whole step alone); it has no window to recompute.
 
 Only frames at which a pose comes out are timed (the PE runs there), after five warm-up frames;
 figures are medians. ``streaming_ratio`` = per_frame_ms ÷ (encoder_ms + flow_ms) (goal ≤ 1.15).

@@ -300,16 +300,19 @@ def test_the_online_pe_records_its_lookahead_coverage_and_covariances(online_run
     assert "online PE (ours) [+1 frame" in text and "inside 95 %" in text
 
 
-def test_streaming_gives_the_offline_poses(online_run, synthetic_root, tmp_path):
+@pytest.mark.parametrize("overlap", [False, True], ids=["one-thread", "prediction-beside-the-encoder"])
+def test_streaming_gives_the_offline_poses(online_run, synthetic_root, tmp_path, overlap):
     from vipr.inference.frames import folder_frames
     from vipr.inference.online import StreamingOnlinePE, open_stream
     from vipr.inference.predict import stream_poses
 
     checkpoint = online_run / "pe_online" / "checkpoints" / "last.ckpt"
-    stream = open_stream(checkpoint, overlap=False)
+    # With overlap the flow, the RPR and the PE's prediction run in a second thread beside the encoder.
+    stream = open_stream(checkpoint, overlap=overlap)
     assert isinstance(stream, StreamingOnlinePE) and stream.latency == 1
     folder = synthetic_root / "warehouse" / "seq-03"
     results = stream_poses(stream, folder_frames(folder, None, None, "stop"))
+    stream.close()
     with open(online_run / "pe_online" / "predictions" / "test.csv", newline="") as handle:
         offline = {int(row["frame"]): [float(row[key]) for key in ("x", "y", "z", "qw", "qx", "qy", "qz")]
                    for row in csv.DictReader(handle)}

@@ -4,7 +4,11 @@ The online PE (:mod:`vipr.stages.online_pe`) reads at frame n the APR's pose of 
 RPR's relative pose of the pair (n-1, n); its state carries everything before. So a new frame
 costs one encoder forward, one flow (previous, new), frame n's APR head, the RPR's LSTMs over the
 last two pairs (it is causal: its output for the pair (n-1, n) needs no later pair) and one step
-of the PE. The flow of the new pair runs in a second thread while the encoder runs (``overlap``).
+of the PE. With ``overlap``, a second thread runs, while the encoder runs, everything that does
+not need frame n's image features: the flow of the new pair, the RPR and the step's prediction by
+dead reckoning (:meth:`~vipr.nets.online_pe.OnlineFusionNet.predict`). Only the APR head and the
+step's update with the APR's pose (:meth:`~vipr.nets.online_pe.OnlineFusionNet.update`) wait for the
+encoder; the arithmetic is the same either way.
 
 The stream starts as the offline pass does (:func:`vipr.stages.pe_tracks.make_tracks`): frame 0 gives
 only the first flow pair; frame 1's APR pose starts the state; from frame 2 on every frame is one
@@ -47,23 +51,29 @@ class StreamingOnlinePE(StreamingViPR):
         super().reset()
         self.state = None
 
-    def _pair(self, flow_frame: torch.Tensor) -> None:
+    def _pair_and_predict(self, flow_frame: torch.Tensor):
+        """The new pair's zone features and, from the third frame on, the RPR's step over the
+        last two pairs (index-1 → index) and the PE's prediction with it (None before)."""
         with torch.inference_mode():
             if self.previous_flow_frame is not None:
                 self.zones.append(self.pair_zones(self.previous_flow_frame, flow_frame))
             self.previous_flow_frame = flow_frame
+            if self.state is None:
+                return None
+            dp, dq = self.rpr(torch.stack(tuple(self.zones)[-2:])[None])
+            return self.online.network.predict(self.state, dp[:, -1], dq[:, -1])
 
     @torch.inference_mode()
     def push(self, bgr: np.ndarray) -> StreamingPose | None:
         """Take the next frame ``(H, W, 3)`` uint8 BGR; return the pose of frame ``index - latency``, or None."""
         index, flow_frame, image = self.arrive(bgr)
         if self.executor is None:
-            self._pair(flow_frame)
+            prior = self._pair_and_predict(flow_frame)
             features = self.encoder(image)
         else:
-            pending = self.executor.submit(self._pair, flow_frame)
+            pending = self.executor.submit(self._pair_and_predict, flow_frame)
             features = self.encoder(image)
-            pending.result()
+            prior = pending.result()
         if index == 0:
             return None
         z_p, z_q = self.heads.frame(features, CENTRE)
@@ -73,9 +83,7 @@ class StreamingOnlinePE(StreamingViPR):
                 return None
             covariance = self.online.start_covariance(1)
             return StreamingPose(1, z_p[0].float().cpu(), self.state[1][0].float().cpu(), covariance[0].float().cpu())
-        # The RPR's output for the pair (index-1, index), from the last two pairs.
-        dp, dq = self.rpr(torch.stack(tuple(self.zones)[-2:])[None])
-        self.state, p, q, covariance = self.online.streaming_step(self.state, z_p, z_q, dp[:, -1], dq[:, -1])
+        self.state, p, q, covariance = self.online.streaming_update(self.state, prior, z_p, z_q)
         return StreamingPose(index - self.latency, p[0].float().cpu(), q[0].float().cpu(), covariance[0].float().cpu())
 
 

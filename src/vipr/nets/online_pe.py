@@ -15,7 +15,8 @@ State: the pose ``p̂ (B, 3)``, ``q̂ (B, 4)``, the APR's slowly varying error `
 (position, and rotation vector, both in world axes: the APR's error is a bias along a path, not
 noise), the filter's covariance ``P (B, 12, 12)`` of the error state ``[δp, δθ, δb_p, δb_θ]``
 (rotation errors as world-frame left perturbations, ``R = exp([δθ]×) R̂``, as in the EKF) and
-the GRU's memory ``h (B, hidden)``. One step (:meth:`OnlineFusionNet.step`):
+the GRU's memory ``h (B, hidden)``. One step (:meth:`OnlineFusionNet.step`: ``predict``, which
+needs no APR pose, for 1, then ``update`` for 2 to 4):
 
 1. predict by dead reckoning with the RPR's bias removed (the part of its held-out mean error
    that holds across pieces, :func:`vipr.core.noise.transferable_mean`): ``p⁻ = p̂ + R(q̂)(Δp − e_p)``,
@@ -46,6 +47,8 @@ with the state as inputs and outputs. Quaternions are (w, x, y, z).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
 
@@ -73,6 +76,25 @@ POSE, STATE = 6, 12
 START_VARIANCE = (1e4, 1.0)
 
 State = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+class Prior(NamedTuple):
+    """One frame's prediction (:meth:`OnlineFusionNet.predict`): the pose ``p (B, 3)``, ``q (B, 4)``
+    and APR error ``error (B, 6)`` by dead reckoning; the covariance ``P⁻`` in its parts, ``fixed``
+    (propagated, with the APR error's own noise) and the RPR's ``process_position`` and
+    ``process_rotation`` (B, 12, 12) that the GRU scales; the innovation's spread under the average
+    error model ``spread (B, 6)``; the GRU's motion features ``motion (B, 8)``; and with look-ahead 1
+    the smoother's ``G = P_{n-1} Fᵀ Hᵀ (B, 12, 6)`` (else None)."""
+
+    p: torch.Tensor
+    q: torch.Tensor
+    error: torch.Tensor
+    fixed: torch.Tensor
+    process_position: torch.Tensor
+    process_rotation: torch.Tensor
+    spread: torch.Tensor
+    motion: torch.Tensor
+    smoother: torch.Tensor | None
 
 
 def solve_positive_definite(matrix: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
@@ -168,30 +190,16 @@ class OnlineFusionNet(nn.Module):
         return torch.cat([torch.diagonal(covariance[:, :3, :3], dim1=-2, dim2=-1),
                           torch.diagonal(rotation, dim1=-2, dim2=-1)], dim=-1).clamp_min(1e-12)
 
-    def step(self, state: State, z_p: torch.Tensor, z_q: torch.Tensor, dp: torch.Tensor, dq: torch.Tensor
-             ) -> tuple[State, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """One frame: the new state, and the output pose with its log-variances.
-
-        Args:
-            state: ``(p̂, q̂, b, P, h)`` after the previous frame.
-            z_p, z_q: the APR's pose of this frame ``(B, 3)``, ``(B, 4)``.
-            dp, dq: the RPR's relative pose previous frame → this frame ``(B, 3)``, ``(B, 4)``.
-
-        Returns:
-            ``(state, p (B, 3), q (B, 4), log_variance (B, 6))``: with lookahead 0 the pose of this
-            frame, with lookahead 1 of the previous frame.
-        """
-        p, q, error, covariance, h = state
+    def predict(self, state: State, dp: torch.Tensor, dq: torch.Tensor) -> Prior:
+        """Steps 1 and 2 of one frame without the APR's pose: dead reckoning with the RPR's step
+        ``dp (B, 3)``, ``dq (B, 4)`` from ``state`` (:class:`Prior`). It needs nothing of the new
+        frame's image, so a stream runs it beside the new frame's encoder (:mod:`vipr.inference.online`)."""
+        p, q, error, covariance, _ = state
         batch = p.shape[0]
         dp = dp - self.rpr_bias[:3]
         dq = quaternion_normalize(quaternion_multiply(quaternion_normalize(dq), quaternion_exp(-self.rpr_bias[3:])))
-        z_q = quaternion_normalize(z_q)
-        # 1. Predict.
         R = quaternion_to_matrix(q)
         moved = (R @ dp[:, :, None])[..., 0]
-        p_prior = p + moved
-        q_prior = quaternion_normalize(quaternion_multiply(q, dq))
-        error_prior = self.phi * error
         F = torch.eye(STATE, dtype=p.dtype, device=p.device).repeat(batch, 1, 1)
         F[:, :3, 3:6] = -skew(moved)
         F[:, 6:, 6:] = torch.diag(self.phi)
@@ -203,49 +211,77 @@ class OnlineFusionNet(nn.Module):
         process_rotation[:, 3:6, 3:6] = torch.diag(self.process_variance[3:])
         fixed = propagated + torch.block_diag(torch.zeros(POSE, POSE, dtype=p.dtype, device=p.device),
                                               torch.diag((1.0 - self.phi ** 2) * self.bias_variance))
-        # 2. The innovation, and its covariance under the average error model (the GRU's input).
-        nu = torch.cat([z_p - p_prior - error_prior[:, :3],
-                        quaternion_log(quaternion_normalize(quaternion_multiply(z_q, quaternion_conjugate(q_prior))))
-                        - error_prior[:, 3:]], dim=-1)
+        # The innovation's spread under the average error model, for the GRU's features.
         spread = torch.diagonal(_measured(_measured(fixed + process_position + process_rotation).transpose(-1, -2)),
                                 dim1=-2, dim2=-1) + self.white_variance
-        whitened = nu / spread.sqrt()
-        features = torch.cat([whitened, whitened.view(batch, 2, 3).square().mean(-1),
-                              dp / self.step_scale, quaternion_log(dq) / self.turn_scale,
-                              torch.log(spread.view(batch, 2, 3).mean(-1) / self.white_variance.view(2, 3).mean(-1))],
-                             dim=-1)
+        motion = torch.cat([dp / self.step_scale, quaternion_log(dq) / self.turn_scale,
+                            torch.log(spread.view(batch, 2, 3).mean(-1) / self.white_variance.view(2, 3).mean(-1))],
+                           dim=-1)
+        smoother = None
+        if self.lookahead == 1:
+            carried = covariance @ F.transpose(-1, -2)
+            smoother = carried[:, :, :POSE] + carried[:, :, POSE:]  # G = P_{n-1} Fᵀ Hᵀ (B, 12, 6)
+        return Prior(p + moved, quaternion_normalize(quaternion_multiply(q, dq)), self.phi * error,
+                     fixed, process_position, process_rotation, spread, motion, smoother)
+
+    def update(self, state: State, prior: Prior, z_p: torch.Tensor, z_q: torch.Tensor
+               ) -> tuple[State, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Steps 2 to 4 of one frame: the APR's pose ``z_p (B, 3)``, ``z_q (B, 4)`` against the
+        :meth:`predict` of ``state``; returns as :meth:`step`."""
+        p, q, _, covariance, h = state
+        batch = p.shape[0]
+        z_q = quaternion_normalize(z_q)
+        # 2. The innovation, and its covariance under the average error model (the GRU's input).
+        nu = torch.cat([z_p - prior.p - prior.error[:, :3],
+                        quaternion_log(quaternion_normalize(quaternion_multiply(z_q, quaternion_conjugate(prior.q))))
+                        - prior.error[:, 3:]], dim=-1)
+        whitened = nu / prior.spread.sqrt()
+        features = torch.cat([whitened, whitened.view(batch, 2, 3).square().mean(-1), prior.motion], dim=-1)
         # 3. The noise for this frame.
         h = self.cell(features, h)
         out = self.head(h)
         scale = out[:, PROCESS].exp()
-        prior = fixed + process_position * scale[:, :1, None] + process_rotation * scale[:, 1:, None]
+        covariance_prior = (prior.fixed + prior.process_position * scale[:, :1, None]
+                            + prior.process_rotation * scale[:, 1:, None])
         white = torch.diag_embed(self.white_variance * out[:, MEASUREMENT].exp())
-        measured = _measured(prior)  # H P⁻ (B, 6, 12)
+        measured = _measured(covariance_prior)  # H P⁻ (B, 6, 12)
         innovation = _measured(measured.transpose(-1, -2)) + white  # S = H P⁻ Hᵀ + s_W W (B, 6, 6)
         # 4. Update: Kᵀ = S⁻¹ H P⁻ and S⁻¹ ν in one solve (and S⁻¹ Gᵀ for the smoother).
-        smoother = None
         columns = [measured, nu[:, :, None]]
         if self.lookahead == 1:
-            carried = covariance @ F.transpose(-1, -2)
-            smoother = carried[:, :, :POSE] + carried[:, :, POSE:]  # G = P_{n-1} Fᵀ Hᵀ (B, 12, 6)
-            columns.append(smoother.transpose(-1, -2))
+            columns.append(prior.smoother.transpose(-1, -2))
         solved = solve_positive_definite(innovation, torch.cat(columns, dim=-1))
         gain = solved[:, :, :STATE].transpose(-1, -2)  # K (B, 12, 6)
         correction = (gain @ nu[:, :, None])[..., 0]
         I_KH = torch.eye(STATE, dtype=p.dtype, device=p.device) - torch.cat([gain, gain], dim=-1)
-        posterior = I_KH @ prior @ I_KH.transpose(-1, -2) + gain @ white @ gain.transpose(-1, -2)
+        posterior = I_KH @ covariance_prior @ I_KH.transpose(-1, -2) + gain @ white @ gain.transpose(-1, -2)
         posterior = 0.5 * (posterior + posterior.transpose(-1, -2))
-        p_new = p_prior + correction[:, :3]
-        q_new = quaternion_normalize(quaternion_multiply(quaternion_exp(correction[:, 3:6]), q_prior))
-        state = (p_new, q_new, error_prior + correction[:, 6:], posterior, h)
+        p_new = prior.p + correction[:, :3]
+        q_new = quaternion_normalize(quaternion_multiply(quaternion_exp(correction[:, 3:6]), prior.q))
+        state = (p_new, q_new, prior.error + correction[:, 6:], posterior, h)
         if self.lookahead == 0:
             return state, p_new, q_new, torch.log(self._pose_variance(q_new, posterior)) + out[:, VARIANCES]
         # The one-step RTS smoother: x̂_{n-1} + G S⁻¹ ν, P_{n-1} − G S⁻¹ Gᵀ.
-        back = (smoother @ solved[:, :, STATE:STATE + 1])[..., 0]
-        smoothed = covariance - smoother @ solved[:, :, STATE + 1:]
+        back = (prior.smoother @ solved[:, :, STATE:STATE + 1])[..., 0]
+        smoothed = covariance - prior.smoother @ solved[:, :, STATE + 1:]
         p_out = p + back[:, :3]
         q_out = quaternion_normalize(quaternion_multiply(quaternion_exp(back[:, 3:6]), q))
         return state, p_out, q_out, torch.log(self._pose_variance(q_out, smoothed)) + out[:, VARIANCES]
+
+    def step(self, state: State, z_p: torch.Tensor, z_q: torch.Tensor, dp: torch.Tensor, dq: torch.Tensor
+             ) -> tuple[State, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One frame, :meth:`predict` then :meth:`update`: the new state, and the output pose with its log-variances.
+
+        Args:
+            state: ``(p̂, q̂, b, P, h)`` after the previous frame.
+            z_p, z_q: the APR's pose of this frame ``(B, 3)``, ``(B, 4)``.
+            dp, dq: the RPR's relative pose previous frame → this frame ``(B, 3)``, ``(B, 4)``.
+
+        Returns:
+            ``(state, p (B, 3), q (B, 4), log_variance (B, 6))``: with lookahead 0 the pose of this
+            frame, with lookahead 1 of the previous frame.
+        """
+        return self.update(state, self.predict(state, dp, dq), z_p, z_q)
 
     def forward(self, z_p: torch.Tensor, z_q: torch.Tensor, dp: torch.Tensor, dq: torch.Tensor,
                 truncate: int | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

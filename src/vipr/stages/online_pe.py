@@ -260,7 +260,12 @@ class OnlinePEModule(AbsolutePoseStage):
     def streaming_step(self, state, z_p, z_q, dp, dq):
         """One frame as :meth:`OnlineFusionNet.step`, with the covariance calibrated:
         ``(state, p, q, covariance (B, 2, 3, 3))``."""
-        state, p, q, log_variance = self.network.step(state, z_p, z_q, dp, dq)
+        return self.streaming_update(state, self.network.predict(state, dp, dq), z_p, z_q)
+
+    def streaming_update(self, state, prior, z_p, z_q):
+        """The second half of :meth:`streaming_step`: :meth:`OnlineFusionNet.update` of a
+        :meth:`OnlineFusionNet.predict` with the APR's pose, the covariance calibrated."""
+        state, p, q, log_variance = self.network.update(state, prior, z_p, z_q)
         return state, p, q, self.calibrated(pose_covariance(log_variance, self.network.apr_error(state),
                                                             self.apr_hypothesis))
 
