@@ -6,3 +6,5 @@ out: runs/quickstart
 dataset: datasets/quickstart.yaml
 preset: quickstart
 stages: pipelines/quickstart.yaml
+# Two stages at once where their threads fit in the machine's (vipr.orchestration.schedule).
+jobs: 2

@@ -13,5 +13,8 @@ e2e: {configs: [../recipes/cpu/e2e.yaml]}
 fusion_ekf: true
 fusion_ekf_causal: true
 fusion_ekf_rts: true
-posenet: {configs: [../recipes/cpu/posenet.yaml]}
-apr_lstm: {configs: [../recipes/cpu/apr_lstm.yaml]}
+# The image baselines train on a share of the cores (one of two), beside the one-thread RPR and PE
+# stages (the pipeline's jobs: 2): two small trainings side by side get more out of two cores
+# than one on both (docs/configuration.md, "Stages side by side").
+posenet: {configs: [../recipes/cpu/posenet.yaml], threads: share}
+apr_lstm: {configs: [../recipes/cpu/apr_lstm.yaml], threads: share}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import time
@@ -174,3 +175,42 @@ def test_a_pipeline_killed_in_its_apr_stage_resumes_that_stage(synthetic_root, t
     resumed = records(tmp_path / "apr.jsonl")
     assert resumed[0]["epoch"] == 1 and resumed[0]["step"] == checkpoint["global_step"] + 1
     assert resumed[-1]["epoch"] == 1 and (out / "apr" / "done.json").is_file()
+
+
+@pytest.mark.slow
+def test_a_pipeline_stopped_while_stages_train_side_by_side_resumes_them(pipeline_run, synthetic_root, tmp_path):
+    from pipelines import write_pipeline
+
+    _, trained = pipeline_run
+    out = tmp_path / "runs"
+    for stage in ("apr", "rpr"):
+        shutil.copytree(trained / stage, out / stage)
+    ready, go = tmp_path / "ready", tmp_path / "go"
+    gate = callbacks_overlay(tmp_path / "gate.yaml", ("StepRecorder", {"path": str(tmp_path / "online.jsonl")}),
+                             ("PauseAt", {"epoch": 1, "batch": 0, "ready": str(ready), "go": str(go)}))
+    # The PE and the online PE (one thread each) side by side, as `jobs: 2` runs them on two cores;
+    # the online PE held in its second epoch until the pipeline has been sent SIGTERM.
+    config = write_pipeline(tmp_path, synthetic_root, out, stages=("apr", "rpr", "pe", "pe_online"), fusion=(),
+                            extra={"pe_online": ["--config", str(gate), "--trainer.max_epochs", "2"]})
+    config.write_text(yaml.safe_dump({**yaml.safe_load(config.read_text()), "jobs": 2}))
+    env = subprocess_env(OMP_NUM_THREADS="2")
+    process = launcher.start(["pipeline", "--config", str(config)], env=env)
+    wait_until(ready, process)
+    os.kill(process.pid, signal.SIGTERM)
+    go.touch()
+    stdout, stderr = process.communicate(timeout=240)
+    assert process.returncode == 128 + signal.SIGTERM, stderr[-3000:]
+    assert "beside other stages" in stdout and "Traceback" not in stderr
+    assert "vipr: stopped by SIGTERM" in stderr and "the same vipr pipeline command resumes them" in stderr
+    stopped_at = records(tmp_path / "online.jsonl")[-1]
+    checkpoint = torch.load(out / "pe_online" / "checkpoints" / "last.ckpt", weights_only=True)
+    assert (checkpoint["epoch"], checkpoint["global_step"]) == (1, stopped_at["step"])
+    assert not (out / "pe_online" / "done.json").exists()
+
+    rerun = launcher.run(["pipeline", "--config", str(config)], env=env, timeout=600)
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    assert "pe_online: resumed and tested" in rerun.stdout
+    steps = [record["step"] for record in records(tmp_path / "online.jsonl")]
+    # The interrupted run's steps, then the resumed one's from the step after the stop.
+    assert steps[steps.index(stopped_at["step"]) + 1] == stopped_at["step"] + 1
+    assert (out / "pe_online" / "done.json").is_file() and (out / "pe" / "done.json").is_file()

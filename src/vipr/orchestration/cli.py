@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import sys
+from typing import Callable
 
 from vipr.core.errors import TrainingInterrupted, ViprError
 from vipr.core.files import is_disk_full, no_space
@@ -42,23 +43,34 @@ def main(argv: list[str] | None = None) -> int:
     # Lightning 2.6 still calls jsonargparse APIs deprecated in 4.49; the warnings are not
     # the user's to act on.
     os.environ.setdefault("JSONARGPARSE_DEPRECATION_WARNINGS", "off")
-    try:
-        if not args or args[0] in ("-h", "--help"):
-            print(top_level_help())
-            return 0 if args else 2
-        command, rest = args[0], args[1:]
-        if command in TOOLS or (command == "predict" and is_streaming_predict(rest)):
-            check_config_files(rest)
-            run_tool(command, rest)
-        elif command in LIGHTNING_COMMANDS:
-            from vipr.orchestration.lightning_cli import run_lightning_cli
+    if not args or args[0] in ("-h", "--help"):
+        print(top_level_help())
+        return 0 if args else 2
+    return exit_status(lambda: dispatch(args, argv is None))
 
-            check_config_files(rest)
-            run_lightning_cli(None if argv is None else args)
-        else:
-            print(f"vipr: error: unknown command {command!r}; expected one of "
-                  f"{', '.join([*LIGHTNING_COMMANDS, *TOOLS])}", file=sys.stderr)
-            return 2
+
+def dispatch(args: list[str], from_sys_argv: bool) -> int:
+    command, rest = args[0], args[1:]
+    if command in TOOLS or (command == "predict" and is_streaming_predict(rest)):
+        check_config_files(rest)
+        run_tool(command, rest)
+    elif command in LIGHTNING_COMMANDS:
+        from vipr.orchestration.lightning_cli import run_lightning_cli
+
+        check_config_files(rest)
+        run_lightning_cli(None if from_sys_argv else args)
+    else:
+        print(f"vipr: error: unknown command {command!r}; expected one of "
+              f"{', '.join([*LIGHTNING_COMMANDS, *TOOLS])}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def exit_status(action: Callable[[], int | None]) -> int:
+    """Run ``action``; its status (0 for None), or the one line and status of an error meant for the
+    user: 128 + the signal number for a run stopped by a signal, 2 for a ViprError or a full disk."""
+    try:
+        return action() or 0
     except TrainingInterrupted as error:
         print(f"vipr: {error}", file=sys.stderr)
         return 128 + error.signal_number
@@ -74,8 +86,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("vipr: interrupted", file=sys.stderr)
         return 130
-    return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

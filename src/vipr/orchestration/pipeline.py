@@ -46,18 +46,20 @@ import json
 import shutil
 import time
 from dataclasses import asdict, dataclass, fields, replace
+from functools import partial
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
 from jsonargparse.typing import Path_fr
 
-from vipr.core.errors import ConfigError, TrainingInterrupted
+from vipr.core.errors import ConfigError
 from vipr.core.files import atomic_write_json, atomic_write_text
 from vipr.data.settings import DatasetSettings
 from vipr.methods import get as method_of
 from vipr.methods import load as load_methods
 from vipr.orchestration.plan import StagePlan, built_on, check_dependencies, read_plan
+from vipr.orchestration.schedule import Job, finish_wandb_run, fit_threads, run_cli, run_jobs
 
 
 def report_options(parser) -> None:
@@ -89,6 +91,10 @@ def declare(parser) -> None:
                              "docs/methods.md), e.g. '[mylab.methods]'")
     parser.add_argument("--redo", type=list[str], default=[], help="stages to train again although they finished, "
                                                                     "e.g. --redo '[pe]'")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="stages that may run at once, side by side where their threads fit in the machine's "
+                             "(vipr.orchestration.schedule); each trains on its usual threads, so the figures "
+                             "are those of --jobs 1")
     parser.add_argument("--scenes", type=list[str] | None, default=None,
                         help="one model per scene (the paper's 7-Scenes and Cambridge protocol): the whole plan "
                              "once per scene into <out>/<scene>, and a report with a row per scene")
@@ -116,6 +122,7 @@ class Pipeline:
     stages: dict[str, StagePlan | None]
     overrides: list[str]
     overlay: Path | None = None
+    jobs: int = 1
     plane: str = "auto"
     recall: list[list[float]] | None = None
 
@@ -163,6 +170,8 @@ def pipeline_from_options(options, overrides: list[str]) -> Path:
     if not options.dataset.root:
         raise ConfigError("vipr pipeline: dataset.root is not set (give a dataset section or --dataset.root DIR)")
     check_dependencies(planned)
+    if options.jobs < 1:
+        raise ConfigError(f"--jobs {options.jobs}: expected 1 or more stages at once")
     for stage in options.redo:
         if stage not in planned:
             raise ConfigError(f"--redo {stage}: not a stage of this pipeline (stages: {', '.join(planned)})")
@@ -170,7 +179,7 @@ def pipeline_from_options(options, overrides: list[str]) -> Path:
     overlay = Path(options.overlay.absolute).resolve() if options.overlay is not None else None
     pipeline = Pipeline(name=name, out=Path(options.out or f"runs/{name}"), dataset=options.dataset,
                         preset=options.preset, seed=options.seed, stages=planned, overrides=overrides,
-                        overlay=overlay, plane=options.plot_plane, recall=options.recall)
+                        overlay=overlay, jobs=options.jobs, plane=options.plot_plane, recall=options.recall)
     if scenes is not None and options.seeds is not None:
         if len(scenes) > 1:
             raise ConfigError("--seeds with several scenes: run the seeds of one scene at a time "
@@ -238,61 +247,53 @@ def log_report(out: Path, report: dict, name: str) -> None:
         print(f"[vipr pipeline] report logged to wandb: {folder} (upload: wandb sync {folder})", flush=True)
 
 
-def run_cli(arguments: list[str], test_after_fit: Path | None = None) -> None:
-    """One ``vipr fit|test`` in this process (a fit then tests ``test_after_fit``, if given); its
-    error (or a stop by a signal) stops the pipeline."""
-    import warnings
-
-    import torch
-
-    from vipr.orchestration.lightning_cli import run_lightning_cli
-    from vipr.orchestration.parsing import check_config_files
-
-    threads = torch.get_num_threads()
-    check_config_files(arguments)
-    try:
-        with warnings.catch_warnings():
-            # Lightning warns that `args` came from Python while sys.argv holds the pipeline's own.
-            warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
-            run_lightning_cli(arguments, test_after_fit=test_after_fit)
-    except TrainingInterrupted as error:
-        # Stopped by a signal after writing last.ckpt (vipr.callbacks.ResumeCheckpoint).
-        raise TrainingInterrupted(f"{error} (the same vipr pipeline command resumes the stage)",
-                                  error.signal_number) from None
-    finally:
-        # A stage may lower the thread count for its small networks (StageModule.cpu_threads).
-        torch.set_num_threads(threads)
-        finish_wandb_run()
-
-
-def finish_wandb_run() -> None:
-    """End the wandb run a stage's WandbLogger started: Lightning leaves it open, and the next
-    stage's logger (in this same process) would log into it instead of a run of its own."""
-    import sys
-
-    wandb = sys.modules.get("wandb")
-    if wandb is not None and wandb.run is not None:
-        wandb.finish()
-
-
 def run_stage(pipeline: Pipeline, stage: str) -> str:
-    """Fit (or resume) and test one stage; returns what was done."""
+    """Fit (or resume) and test one stage in this process; returns what was done."""
     folder = pipeline.out / stage
     method = method_of(stage)
     if method.make == "compute":
         compute = method.compute_function()
         compute({name: pipeline.out / name for name in method.built_on}, folder, pipeline.dataset.identity(),
                 **method.compute_options)
-        atomic_write_json(folder / "done.json", {"stage": stage, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
-        return "computed"
+        return mark_done(folder, stage, "computed")
+    fit = stage_fit(pipeline, stage)
+    run_cli(fit["arguments"], Path(fit["test_after_fit"]), fit["threads"])
+    return mark_done(folder, stage, fit["done"])
+
+
+def stage_fit(pipeline: Pipeline, stage: str) -> dict:
+    """What :func:`vipr.orchestration.schedule.run_cli` takes for one trained stage: one command,
+    `vipr fit` (resuming from last.ckpt if there is one), then as `vipr test --ckpt_path last.ckpt`
+    on the same trainer and data module; and what it will have done (``trained``, ``resumed``)."""
+    import torch
+
     arguments = pipeline.stage_arguments(stage)
-    checkpoint = folder / "checkpoints" / "last.ckpt"
+    checkpoint = pipeline.out / stage / "checkpoints" / "last.ckpt"
     resume = checkpoint.is_file()
-    # One command: `vipr fit` (resuming from last.ckpt if there is one), then as
-    # `vipr test --ckpt_path last.ckpt` on the same trainer and data module.
-    run_cli(["fit", *arguments, *(["--ckpt_path", str(checkpoint)] if resume else [])], test_after_fit=checkpoint)
+    threads = fit_threads(arguments, pipeline.stages[stage].threads, torch.get_num_threads(), pipeline.jobs)
+    return {"arguments": ["fit", *arguments, *(["--ckpt_path", str(checkpoint)] if resume else [])],
+            "test_after_fit": str(checkpoint), "threads": threads, "done": "resumed" if resume else "trained"}
+
+
+def mark_done(folder: Path, stage: str, done: str) -> str:
+    """Write the stage's ``done.json`` (a rerun skips it); returns ``done``."""
     atomic_write_json(folder / "done.json", {"stage": stage, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
-    return "resumed" if resume else "trained"
+    return done
+
+
+def stage_jobs(pipeline: Pipeline, stages: list[str]) -> list[Job]:
+    """The stages to run as the scheduler's jobs, with the threads each trains on."""
+    jobs = []
+    for stage in stages:
+        method = method_of(stage)
+        if method.make == "compute":
+            jobs.append(Job(stage, pipeline.out / stage, method.built_on, 0, partial(run_stage, pipeline, stage)))
+            continue
+        fit = stage_fit(pipeline, stage)
+        jobs.append(Job(stage, pipeline.out / stage, method.built_on, fit["threads"], partial(run_stage, pipeline, stage),
+                        fit={key: fit[key] for key in ("arguments", "test_after_fit", "threads")},
+                        finish=partial(mark_done, pipeline.out / stage, stage, fit["done"])))
+    return jobs
 
 
 def dataset_yaml(dataset: DatasetSettings) -> str:
@@ -321,16 +322,20 @@ def run(pipeline: Pipeline, redo: list[str]) -> Path:
                                                                        seed=pipeline.seed)
     atomic_write_text(pipeline.out / "dataset.yaml", dataset_yaml(pipeline.dataset))
     stages = list(pipeline.stages)
+    waiting = []
     for index, stage in enumerate(stages, 1):
         folder = pipeline.out / stage
         if stage in redo and folder.exists():
             shutil.rmtree(folder)
         if (folder / "done.json").is_file():
             say(f"[{index}/{len(stages)}] {stage}: finished earlier, skipped ({folder}; --redo '[{stage}]' to retrain)")
-            continue
-        say(f"[{index}/{len(stages)}] {stage}: fit and test in {folder}")
-        done = run_stage(pipeline, stage)
-        say(f"[{index}/{len(stages)}] {stage}: {done}{'' if done == 'computed' else ' and tested'}")
+        else:
+            waiting.append(stage)
+    if waiting:
+        import torch
+
+        run_jobs(stage_jobs(pipeline, waiting), limit=pipeline.jobs, machine=torch.get_num_threads(),
+                 logs=pipeline.out / "logs", say=say, position=lambda stage: f"[{stages.index(stage) + 1}/{len(stages)}] {stage}")
     from vipr.runs.report import build_report, markdown
 
     result = build_report([pipeline.out / stage for stage in stages], pipeline.out,

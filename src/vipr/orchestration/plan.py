@@ -6,8 +6,9 @@ method after those it is built on::
 
     apr: {configs: [../recipes/cpu/apr.yaml]}           # paths relative to this file
     pe_votes: {configs: [../recipes/cpu/pe_votes.yaml], arguments: [--trainer.max_epochs, "10"]}
+    posenet: {configs: [../recipes/cpu/posenet.yaml], threads: share}  # the cores over --jobs (default: all)
     fusion_ekf: true                                    # a computed method (or a method's own configs)
-    posenet: false                                      # not run
+    apr_lstm: false                                     # not run
 
 A pipeline config may hold the plan inline (``stages: {apr: {configs: [...]}, ...}``); its config
 paths are then relative to the current folder.
@@ -32,6 +33,10 @@ class StagePlan:
 
     configs: list[Path] = field(default_factory=list)
     arguments: list[str] = field(default_factory=list)
+    # The intra-op threads it trains on where its module fixes none (StageModule.cpu_threads): a
+    # number, `share` (the machine's over the pipeline's --jobs) or None, every core
+    # (vipr.orchestration.schedule).
+    threads: int | str | None = None
 
 
 def read_plan(source) -> dict[str, StagePlan]:
@@ -63,16 +68,22 @@ def read_plan(source) -> dict[str, StagePlan]:
         if entry is False or entry is None:
             continue
         where = f"stage plan {path}, {name}"
+        threads = None
         if entry is True:
             configs, arguments = method.default_configs(), []
-        elif isinstance(entry, dict) and set(entry) <= {"configs", "arguments"}:
+        elif isinstance(entry, dict) and set(entry) <= {"configs", "arguments", "threads"}:
             configs = [(base / str(config)).resolve() for config in entry.get("configs") or []]
             arguments = entry.get("arguments") or []
             if not isinstance(arguments, list):
                 raise ConfigError(f"{where}: arguments must be a list of strings, got {arguments!r}")
             arguments = [str(argument) for argument in arguments]
+            threads = entry.get("threads")
+            if threads not in (None, "share") and (isinstance(threads, bool) or not isinstance(threads, int)
+                                                   or threads < 1):
+                raise ConfigError(f"{where}: threads must be a whole number of 1 or more or `share`, got {threads!r}")
         else:
-            raise ConfigError(f"{where}: expected true, false or {{configs: [...], arguments: [...]}}, got {entry!r}")
+            raise ConfigError(f"{where}: expected true, false or {{configs: [...], arguments: [...], threads: N}}, "
+                              f"got {entry!r}")
         if method.make == "fit" and not configs:
             raise ConfigError(f"{where}: a trained method needs its vipr fit configs ({{configs: [FILE, ...]}})")
         if method.make == "compute" and (configs or arguments):
@@ -80,7 +91,9 @@ def read_plan(source) -> dict[str, StagePlan]:
         for config in configs:
             if not config.is_file():
                 raise ConfigError(f"{where}: config {config} does not exist")
-        plans[name] = StagePlan(configs, arguments)
+        if method.make == "compute" and threads is not None:
+            raise ConfigError(f"{where}: a computed method takes no threads; write `{name}: true`")
+        plans[name] = StagePlan(configs, arguments, threads)
     return plans
 
 
