@@ -13,11 +13,9 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Callable
 
-from vipr.core.errors import TrainingInterrupted, ViprError
-from vipr.core.files import is_disk_full, no_space
 from vipr.orchestration.commands import TOOLS, is_streaming_predict, run_tool
+from vipr.orchestration.exit_status import exit_status
 from vipr.orchestration.parsing import check_config_files
 
 LIGHTNING_COMMANDS = {
@@ -65,27 +63,6 @@ def dispatch(args: list[str], from_sys_argv: bool) -> int:
         return 2
     return 0
 
-
-def exit_status(action: Callable[[], int | None]) -> int:
-    """Run ``action``; its status (0 for None), or the one line and status of an error meant for the
-    user: 128 + the signal number for a run stopped by a signal, 2 for a ViprError or a full disk."""
-    try:
-        return action() or 0
-    except TrainingInterrupted as error:
-        print(f"vipr: {error}", file=sys.stderr)
-        return 128 + error.signal_number
-    except ViprError as error:
-        print(f"vipr: error: {error}", file=sys.stderr)
-        return 2
-    except OSError as error:
-        # A write with no space left that no vipr code wrapped (a logger's file, a library's cache).
-        if not is_disk_full(error):
-            raise
-        print(f"vipr: error: {no_space(error.filename or '.')}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("vipr: interrupted", file=sys.stderr)
-        return 130
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -301,7 +301,7 @@ def child_main(argv: list[str]) -> int:
     """A stage beside others: ``python -m vipr.orchestration.schedule REQUEST`` (a :attr:`Job.fit` as JSON)."""
     request = json.loads(argv[0])
     _stop_with_parent(int(request["parent"]))
-    from vipr.orchestration.cli import exit_status
+    from vipr.orchestration.exit_status import exit_status
 
     return exit_status(lambda: run_cli(request["arguments"], Path(request["test_after_fit"]), request["threads"]))
 
