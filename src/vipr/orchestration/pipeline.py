@@ -19,7 +19,8 @@ and optional extra ``arguments``::
 Every stage runs ``vipr fit`` then ``vipr test`` into its own run folder ``<out>/<stage>``, with
 the pipeline's dataset section (written to ``<out>/dataset.yaml``) and, for the stages that build
 on others, their checkpoints; a computed method (the EKF) runs its function on their run folders.
-``methods: [mylab.methods]`` imports modules that register methods of one's own (docs/methods.md).
+The stages run one at a time in plan order; ``jobs: 2`` runs two at once where their threads fit
+in the machine's (:mod:`vipr.orchestration.schedule`). ``methods: [mylab.methods]`` imports modules that register methods of one's own (docs/methods.md).
 Dotted options this command does not know (``--trainer.max_epochs 2``) go to every stage. A stage
 is finished when its ``done.json`` is there (written atomically after its test); a rerun skips it. A stage with a checkpoint but no
 ``done.json`` was interrupted: its fit resumes from ``checkpoints/last.ckpt``. ``--redo STAGE``
