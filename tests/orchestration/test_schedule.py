@@ -166,3 +166,33 @@ def test_a_stage_trains_on_its_modules_threads_else_the_plans_else_every_core(th
     assert schedule.fit_threads(posenet, threads, 2, 2) == expected
     # The RPR's network fixes one thread (StageModule.cpu_threads), whatever the plan says.
     assert schedule.fit_threads(["--config", str(configs / "rpr_quickstart.yaml")], threads, 2, 2) == 1
+
+
+def test_a_stop_during_a_stage_alone_here_is_that_stages_to_handle(tmp_path):
+    """With no child running, a fit in the pipeline's process handles SIGTERM. Lightning's handler
+    calls the one it found when the fit began: that must not be one that ends the process (a
+    pipeline whose default SIGTERM action was put back in its place would die without last.ckpt)."""
+    script = textwrap.dedent(f"""
+        import os, signal, sys, time
+        from pathlib import Path
+        from vipr.orchestration.schedule import Job, run_jobs
+
+        def fit_here():
+            found = signal.getsignal(signal.SIGTERM)
+            def lightning(number, frame):  # as Lightning's _HandlersCompose: its own, then the one found
+                print("noted SIGTERM", flush=True)
+                if callable(found):
+                    found(number, frame)
+            signal.signal(signal.SIGTERM, lightning)
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.2)
+            signal.signal(signal.SIGTERM, found)
+            return "trained"
+
+        jobs = [Job("apr", Path("apr"), (), 2, fit_here), Job("fusion_ekf", Path("ekf"), ("apr",), 0, lambda: "computed")]
+        run_jobs(jobs, limit=2, machine=2, logs=Path({str(tmp_path)!r}), say=print, position=str)
+    """)
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "noted SIGTERM" in result.stdout and "apr: trained and tested" in result.stdout
+    assert "fusion_ekf: computed" in result.stdout

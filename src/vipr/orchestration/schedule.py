@@ -144,7 +144,8 @@ def run_jobs(jobs: list[Job], *, limit: int, machine: int, logs: Path, say: Call
     ready: list[Job] = []  # inputs done, not started, in the order they became so
     pending = {job.name for job in jobs}  # not finished
     running: dict[str, tuple[Job, subprocess.Popen, Path]] = {}
-    with _passed_on_stops(running, active=limit > 1) as stopped:
+    with _StopRelay(running) as relay:
+        stopped = relay.signal
         while waiting or ready or running:
             if stopped and not running:
                 break  # the context raises TrainingInterrupted
@@ -162,6 +163,7 @@ def run_jobs(jobs: list[Job], *, limit: int, machine: int, logs: Path, say: Call
                     say(f"{position(job.name)}: {done}{'' if done == 'computed' else ' and tested'}")
                     break  # what can start has changed
                 log = logs / f"{job.name}.log"
+                relay.arm()
                 running[job.name] = (job, _start_child(job, log), log)
                 say(f"{position(job.name)}: fit and test in {job.folder}, beside other stages "
                     f"({job.threads} thread{'s' if job.threads > 1 else ''}; its output: {log})")
@@ -169,6 +171,8 @@ def run_jobs(jobs: list[Job], *, limit: int, machine: int, logs: Path, say: Call
             if ended is None:
                 continue
             job, process, log = running.pop(ended)
+            if not running:
+                relay.disarm()
             if process.returncode != 0:
                 _stop_all(running, signal_them=not stopped)
                 raise _child_error(job, process.returncode, log, stopped)
@@ -231,47 +235,47 @@ def _stop_all(running: dict, *, signal_them: bool) -> None:
         process.wait()
 
 
-class _passed_on_stops:
-    """While children run, a SIGTERM or SIGINT to the pipeline is passed on to each of them; once
-    they have ended, the pipeline stops with :class:`TrainingInterrupted` (the context's value: a
-    one-item list holding the signal, for the error of a child that ended meanwhile)."""
+class _StopRelay:
+    """While children run (between :meth:`arm` and :meth:`disarm`), a SIGTERM or SIGINT to the
+    pipeline is passed on once to each of them, and noted in :attr:`signal`; once they have ended,
+    the pipeline stops with :class:`TrainingInterrupted`. With no child running, the process's own
+    handlers act, as with ``jobs: 1`` (a stage in this process installs its own: Lightning's
+    SIGTERM handler would call this one too, which must then not stop the process)."""
 
-    def __init__(self, running: dict, *, active: bool):
-        self.running, self.active = running, active
+    def __init__(self, running: dict):
+        self.running = running
         self.signal: list[int] = []
         self.previous: dict = {}
 
-    def __enter__(self) -> list[int]:
-        def note(number, frame):
-            if self.running and not self.signal:
-                self.signal.append(number)
-                for _, process, _ in self.running.values():
-                    if process.poll() is None:
-                        process.send_signal(number)
-            elif not self.running:
-                # No child: what the signal did before (a stage in this process has its own handlers).
-                handler = self.previous.get(number)
-                if callable(handler):
-                    handler(number, frame)
-                else:
-                    signal.signal(number, signal.SIG_DFL if handler is None else handler)
-                    os.kill(os.getpid(), number)
+    def arm(self) -> None:
+        if not self.previous:
+            self.previous = {number: signal.signal(number, self._pass_on) for number in STOPS}
 
-        if not self.active:
-            return self.signal
-        for number in STOPS:
-            self.previous[number] = signal.signal(number, note)
-        return self.signal
+    def disarm(self) -> None:
+        for number, handler in self.previous.items():
+            if handler is not None:  # None: not set from Python, and cannot be put back
+                signal.signal(number, handler)
+        self.previous = {}
+
+    def _pass_on(self, number, frame) -> None:
+        if self.signal:
+            return  # once: a second signal would stop a child at once, without its last.ckpt
+        self.signal.append(number)
+        for _, process, _ in self.running.values():
+            if process.poll() is None:
+                process.send_signal(number)
+
+    def __enter__(self) -> _StopRelay:
+        return self
 
     def __exit__(self, kind, error, trace) -> None:
         if error is not None:
             _stop_all(self.running, signal_them=not self.signal)  # none trains on past the pipeline's error
-        for number, handler in self.previous.items():
-            signal.signal(number, handler)
+        self.disarm()
         if error is None and self.signal:
-            raise TrainingInterrupted(f"stopped by {signal.Signals(self.signal[0]).name}; every stage that ran "
-                                      "wrote its checkpoints/last.ckpt first; the same vipr pipeline command "
-                                      "resumes them", self.signal[0])
+            raise TrainingInterrupted(f"stopped by {signal.Signals(self.signal[0]).name}; every stage that was "
+                                      "training wrote its checkpoints/last.ckpt first; the same vipr pipeline "
+                                      "command resumes them", self.signal[0])
 
 
 def _child_error(job: Job, status: int, log: Path, stopped: list[int]) -> Exception:
