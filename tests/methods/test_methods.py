@@ -87,6 +87,9 @@ def test_a_plan_naming_an_unknown_method_names_it_and_the_registered_ones(tmp_pa
     ({"apr": {"configz": []}}, "expected true, false or"),
     ({"apr": {"configs": ["missing.yaml"]}}, "missing.yaml does not exist"),
     ({"apr": {"configs": []}}, "a trained method needs its vipr fit configs"),
+    ({"apr": {"configs": ["x.yaml"], "threads": 0}}, r"apr: threads must be a whole number of 1 or more or `share`, got 0"),
+    ({"apr": {"configs": ["x.yaml"], "threads": "half"}}, "got 'half'"),
+    ({"fusion_ekf": {"threads": 1}}, "a computed method takes no threads"),
 ])
 def test_a_bad_plan_entry_is_a_clear_error(tmp_path, entry, expected):
     (tmp_path / "x.yaml").write_text("{}\n")
