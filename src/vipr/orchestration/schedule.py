@@ -3,7 +3,8 @@
 With ``jobs: 1`` (the default) the stages run in plan order in the pipeline's own process. With
 ``jobs: N`` a stage may start while others run when every stage it is built on has finished, fewer
 than N run, and the intra-op threads of those that run and its own fit in the machine's
-(``torch.get_num_threads()``). A stage trains on the threads it always does, whatever runs beside
+(``torch.get_num_threads()``); ready stages start in the order they became ready (a computed
+one at once). A stage trains on the threads it always does, whatever runs beside
 it: its module's fixed count (``StageModule.cpu_threads``: one for the RPR and PE stages, whose
 networks are too small for a second), else the plan's ``threads`` for it (a number, or ``share``:
 the machine's threads over ``jobs``), else every core. Only stages of fewer threads than the
