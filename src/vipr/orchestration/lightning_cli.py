@@ -215,7 +215,7 @@ class ViprCLI(LightningCLI):
     def _test_after_fit(self) -> None:
         """``vipr test … --ckpt_path <test_after_fit>`` with this fit's trainer, model and data module.
 
-        The pipeline's stages (vipr.orchestration.pipeline.run_stage): a second LightningCLI would
+        The pipeline's stages (vipr.orchestration.pipeline.fit_here): a second LightningCLI would
         parse, check and build the same config again, most of a short stage's time. The model is
         a fresh instance of the same class and saved hyperparameters, as ``vipr test`` builds it
         from the checkpoint, so that nothing the fit left on the module but not in the checkpoint

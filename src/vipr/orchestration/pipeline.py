@@ -20,7 +20,8 @@ Every stage runs ``vipr fit`` then ``vipr test`` into its own run folder ``<out>
 the pipeline's dataset section (written to ``<out>/dataset.yaml``) and, for the stages that build
 on others, their checkpoints; a computed method (the EKF) runs its function on their run folders.
 The stages run one at a time in plan order; ``jobs: 2`` runs two at once where their threads fit
-in the machine's (:mod:`vipr.orchestration.schedule`). ``methods: [mylab.methods]`` imports modules that register methods of one's own (docs/methods.md).
+in the machine's (:mod:`vipr.orchestration.schedule`). ``methods: [mylab.methods]`` imports
+modules that register methods of one's own (docs/methods.md).
 Dotted options this command does not know (``--trainer.max_epochs 2``) go to every stage. A stage
 is finished when its ``done.json`` is there (written atomically after its test); a rerun skips it. A stage with a checkpoint but no
 ``done.json`` was interrupted: its fit resumes from ``checkpoints/last.ckpt``. ``--redo STAGE``
@@ -248,16 +249,17 @@ def log_report(out: Path, report: dict, name: str) -> None:
         print(f"[vipr pipeline] report logged to wandb: {folder} (upload: wandb sync {folder})", flush=True)
 
 
-def run_stage(pipeline: Pipeline, stage: str) -> str:
-    """Fit (or resume) and test one stage in this process; returns what was done."""
-    folder = pipeline.out / stage
+def compute_stage(pipeline: Pipeline, stage: str) -> str:
+    """Run a computed stage (the EKF) on the run folders it is built on; returns what was done."""
     method = method_of(stage)
-    if method.make == "compute":
-        compute = method.compute_function()
-        compute({name: pipeline.out / name for name in method.built_on}, folder, pipeline.dataset.identity(),
-                **method.compute_options)
-        return mark_done(folder, stage, "computed")
-    fit = stage_fit(pipeline, stage)
+    compute = method.compute_function()
+    compute({name: pipeline.out / name for name in method.built_on}, pipeline.out / stage,
+            pipeline.dataset.identity(), **method.compute_options)
+    return mark_done(pipeline.out / stage, stage, "computed")
+
+
+def fit_here(folder: Path, stage: str, fit: dict) -> str:
+    """Fit (or resume) and test one stage in this process (``fit``: :func:`stage_fit`'s); returns what was done."""
     run_cli(fit["arguments"], Path(fit["test_after_fit"]), fit["threads"])
     return mark_done(folder, stage, fit["done"])
 
@@ -286,14 +288,14 @@ def stage_jobs(pipeline: Pipeline, stages: list[str]) -> list[Job]:
     """The stages to run as the scheduler's jobs, with the threads each trains on."""
     jobs = []
     for stage in stages:
-        method = method_of(stage)
+        folder, method = pipeline.out / stage, method_of(stage)
         if method.make == "compute":
-            jobs.append(Job(stage, pipeline.out / stage, method.built_on, 0, partial(run_stage, pipeline, stage)))
+            jobs.append(Job(stage, folder, method.built_on, 0, partial(compute_stage, pipeline, stage)))
             continue
         fit = stage_fit(pipeline, stage)
-        jobs.append(Job(stage, pipeline.out / stage, method.built_on, fit["threads"], partial(run_stage, pipeline, stage),
+        jobs.append(Job(stage, folder, method.built_on, fit["threads"], partial(fit_here, folder, stage, fit),
                         fit={key: fit[key] for key in ("arguments", "test_after_fit", "threads")},
-                        finish=partial(mark_done, pipeline.out / stage, stage, fit["done"])))
+                        finish=partial(mark_done, folder, stage, fit["done"])))
     return jobs
 
 
@@ -336,7 +338,8 @@ def run(pipeline: Pipeline, redo: list[str]) -> Path:
         import torch
 
         run_jobs(stage_jobs(pipeline, waiting), limit=pipeline.jobs, machine=torch.get_num_threads(),
-                 logs=pipeline.out / "logs", say=say, position=lambda stage: f"[{stages.index(stage) + 1}/{len(stages)}] {stage}")
+                 logs=pipeline.out / "logs", say=say,
+                 position=lambda stage: f"[{stages.index(stage) + 1}/{len(stages)}] {stage}")
     from vipr.runs.report import build_report, markdown
 
     result = build_report([pipeline.out / stage for stage in stages], pipeline.out,

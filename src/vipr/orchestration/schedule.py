@@ -23,7 +23,6 @@ names the stage and its log.
 from __future__ import annotations
 
 import ctypes
-import importlib
 import json
 import os
 import signal
@@ -35,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vipr.core.errors import ConfigError, TrainingInterrupted
+from vipr.stages.checkpoints import class_of
 
 STOPS = (signal.SIGTERM, signal.SIGINT)
 # How often the pipeline looks whether a child has ended (a child's stage lasts many seconds).
@@ -113,13 +113,7 @@ def model_class(arguments: list[str]) -> type | None:
         model = values.get("model") if isinstance(values, dict) else None
         if isinstance(model, dict) and isinstance(model.get("class_path"), str):
             class_path = model["class_path"]
-    if class_path is None:
-        return None
-    module, _, name = class_path.rpartition(".")
-    try:
-        return getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError, ValueError):
-        return None
+    return class_of(class_path)
 
 
 def fit_threads(arguments: list[str], planned: int | str | None, machine: int, jobs: int) -> int:

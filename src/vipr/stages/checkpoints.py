@@ -79,15 +79,20 @@ _MAPPED_KEPT = 8
 _mapped: dict[tuple, dict] = {}
 
 
-def stage_of_class(class_path: str | None) -> str | None:
-    """The ``stage`` of the model class a config names (None: not a vipr stage, or unknown)."""
+def class_of(class_path: str | None) -> type | None:
+    """The class a config's ``class_path`` names (None: none, or it does not import)."""
     if not class_path:
         return None
     module_name, _, class_name = class_path.rpartition(".")
     try:
-        return getattr(getattr(importlib.import_module(module_name), class_name), "stage", None) or None
+        return getattr(importlib.import_module(module_name), class_name)
     except (ImportError, AttributeError, ValueError):
         return None  # jsonargparse reports a bad class_path itself
+
+
+def stage_of_class(class_path: str | None) -> str | None:
+    """The ``stage`` of the model class a config names (None: not a vipr stage, or unknown)."""
+    return getattr(class_of(class_path), "stage", None) or None
 
 
 def data_settings(checkpoint: dict, *, key: str, path: str | Path) -> dict:
