@@ -268,9 +268,13 @@ class _StopRelay:
             _stop_all(self.running, signal_them=not self.signal)  # none trains on past the pipeline's error
         self.disarm()
         if error is None and self.signal:
-            raise TrainingInterrupted(f"stopped by {signal.Signals(self.signal[0]).name}; every stage that was "
-                                      "training wrote its checkpoints/last.ckpt first; the same vipr pipeline "
-                                      "command resumes them", self.signal[0])
+            raise _stopped(self.signal[0])
+
+
+def _stopped(number: int, where: str = "") -> TrainingInterrupted:
+    return TrainingInterrupted(f"stopped by {signal.Signals(number).name}: every stage that was training wrote its "
+                               f"checkpoints/last.ckpt first{where}; the same vipr pipeline command resumes them",
+                               number)
 
 
 def _child_error(job: Job, status: int, log: Path, stopped: list[int]) -> Exception:
@@ -278,9 +282,7 @@ def _child_error(job: Job, status: int, log: Path, stopped: list[int]) -> Except
     number from the CLI, or minus it where the signal came before the child's handlers) or failed."""
     if stopped or status > 128 or status < 0:
         number = stopped[0] if stopped else (status - 128 if status > 128 else -status)
-        return TrainingInterrupted(f"stopped by {signal.Signals(number).name}: every stage that was training wrote "
-                                   f"its checkpoints/last.ckpt first (stage {job.name}'s output: {log}); the same "
-                                   "vipr pipeline command resumes them", number)
+        return _stopped(number, f" (stage {job.name}'s output: {log})")
     lines = log.read_text(errors="replace").splitlines() if log.is_file() else []
     said = [line for line in lines if line.startswith("vipr:")] or lines[-5:]
     return ConfigError(f"stage {job.name} failed (exit status {status}; its output: {log}): "
