@@ -247,6 +247,18 @@ def test_noise_is_estimated_from_residuals_white_and_correlated():
     assert noise.position_correlated_fraction > 0.8
 
 
+def test_apr_position_noise_is_estimated_per_world_axis():
+    """A camera that keeps its height: the APR's height error is far smaller than across the floor,
+    and the model keeps that instead of giving every axis one figure."""
+    positions, rotations = trajectory(400)
+    generator = np.random.default_rng(11)
+    errors = generator.normal(0, 1.0, (400, 3)) * np.array([1.2, 0.6, 0.02])
+    dp, dR = exact_relative(positions, rotations)
+    dp_hat = dp + generator.normal(0, 0.01, dp.shape)
+    noise = noise_from_residuals([(positions + errors, rotations, positions, rotations)], [(dp_hat, dR, dp, dR)])
+    np.testing.assert_allclose(noise.absolute_position_std, [1.2, 0.6, 0.02], rtol=0.15)
+
+
 def test_correlated_errors_are_not_averaged_away_with_false_confidence():
     """With AR(1) APR errors, the AR(1)-aware model beats the filter that assumes white errors."""
     positions, rotations = trajectory(300)

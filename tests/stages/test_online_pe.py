@@ -215,6 +215,19 @@ def test_synthetic_apr_errors_follow_the_measured_model():
     assert 0.35 < min(sizes) and max(sizes) < 3.5 and 0.5 < np.median(sizes) / (0.8 * 3 ** 0.5) < 2.0
 
 
+def test_synthetic_apr_errors_keep_the_measured_axes():
+    """Per world axis as measured: a height error a hundredth of the floor's stays that small."""
+    noise = NoiseModel(**{**NOISE.as_dict(), "absolute_position_std": [1.0, 0.5, 0.01]})
+    positions = torch.zeros(4000, 3)
+    quaternions = torch.tensor([1.0, 0.0, 0.0, 0.0]).repeat(4000, 1)
+    ratios = []
+    for seed in range(10):
+        z_p, _ = synthetic_apr_errors(positions, quaternions, torch.Generator().manual_seed(seed), noise)
+        rms = z_p.pow(2).mean(dim=0).sqrt()
+        ratios.append((rms / rms[0]).tolist())
+    np.testing.assert_allclose(np.median(ratios, axis=0), [1.0, 0.5, 0.01], rtol=0.25)
+
+
 def test_each_synthetic_stretch_has_an_rpr_bias_of_the_pieces_spread():
     spread = dict(relative_position_bias_spread=[0.01, 0.0, 0.02], relative_rotation_bias_spread=[0.0, 0.003, 0.0])
     noise = NoiseModel(**{**NOISE.as_dict(), **spread})

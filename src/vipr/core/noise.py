@@ -39,8 +39,7 @@ class NoiseModel:
     """Standard deviations of the APR's and RPR's errors, and the APR errors' correlation.
 
     Attributes:
-        absolute_position_std: APR position error per world axis (m), ``[x, y, z]`` (estimated:
-            the same for all three, see :func:`noise_from_residuals`).
+        absolute_position_std: APR position error per world axis (m), ``[x, y, z]``.
         absolute_rotation_std: APR rotation error per rotation-vector component (rad).
         position_correlation, rotation_correlation: φ, the AR(1) coefficient of the correlated
             part of the APR's position / rotation errors from frame to frame (0: white).
@@ -245,10 +244,11 @@ def noise_from_residuals(absolute: list[tuple[torch.Tensor, ...]], relative: lis
     position_phi, position_share = ar1_plus_white(position_series)
     rotation_phi, rotation_share = ar1_plus_white(rotation_series)
     return NoiseModel(
-        # One figure for the three axes: a held-out stretch of a training sequence covers a small
-        # region (one lane of a zig-zag), so per-axis figures there describe its shape, not the
-        # APR's errors elsewhere.
-        absolute_position_std=[_rms(torch.cat(position_series), 1e-4)] * 3,
+        # Per world axis, pooled over all the pieces: a camera on a vehicle keeps its height, and
+        # the APR learns it, so its height error can be a hundredth of its error across the floor;
+        # one figure for the three axes gave the height the floor's error, and the filters' 95 %
+        # ellipsoids held every test frame.
+        absolute_position_std=[_rms(torch.cat(position_series)[:, axis], 1e-4) for axis in range(3)],
         absolute_rotation_std=_rms(torch.cat(rotation_series), 1e-5),
         relative_position_std=[_rms((dp_errors - dp_bias)[:, axis], 1e-5) for axis in range(3)],
         relative_rotation_std=_rms(dr_errors - dr_bias, 1e-6),

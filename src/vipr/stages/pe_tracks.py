@@ -123,7 +123,7 @@ def synthetic_apr_errors(positions: torch.Tensor, quaternions: torch.Tensor, gen
     """The true poses ``(T, 3)``, ``(T, 4)`` plus an APR-like error: slowly varying, of random size.
 
     With ``noise`` (the APR's errors measured on held-out frames) the sizes, correlation and white
-    share are the measured ones, each size and the correlation time scaled by a factor drawn
+    share are the measured ones (the position's per world axis), each size and the correlation time scaled by a factor drawn
     log-uniformly in [1/2, 2] per stretch; without, a position deviation in [0.1, 3] m and a
     rotation deviation in [1°, 20°] with a correlation time of 5 to 100 frames. Either way an
     AR(1) process plus a white part, and with probability 1/2 the sizes change once at a random
@@ -139,12 +139,14 @@ def synthetic_apr_errors(positions: torch.Tensor, quaternions: torch.Tensor, gen
         return math.exp(uniform(math.log(low), math.log(high)))
 
     if noise is None:
+        axes = torch.ones(3)
         sizes = lambda: (log_uniform(0.1, 3.0), math.radians(log_uniform(1.0, 20.0)))
         time_constant, white = log_uniform(5.0, 100.0), uniform(0.0, 0.5)
     else:
-        position_std = math.sqrt(3.0) * sum(noise.absolute_position_std) / 3
+        # Sizes are of the 3-vector (√3 σ for σ per component); the measured σ differ by axis.
+        axes = torch.tensor(noise.absolute_position_std, dtype=positions.dtype) * math.sqrt(3.0)
         rotation_std = math.sqrt(3.0) * noise.absolute_rotation_std
-        sizes = lambda: (position_std * log_uniform(0.5, 2.0), rotation_std * log_uniform(0.5, 2.0))
+        sizes = lambda: (log_uniform(0.5, 2.0), rotation_std * log_uniform(0.5, 2.0))
         phi = min(max(noise.position_correlation, 0.5), 0.999)
         time_constant = -1.0 / math.log(phi) * log_uniform(0.5, 2.0)
         white = 1.0 - noise.position_correlated_fraction
@@ -160,7 +162,7 @@ def synthetic_apr_errors(positions: torch.Tensor, quaternions: torch.Tensor, gen
     for index in range(1, steps):
         correlated[index] = phi * correlated[index - 1] + innovation * noise_draws[index]
     error = (math.sqrt(1.0 - white) * correlated + math.sqrt(white) * torch.randn(steps, 6, generator=generator))
-    error[:, :3] *= scale[:, :1] / math.sqrt(3.0)
+    error[:, :3] *= scale[:, :1] * axes / math.sqrt(3.0)
     error[:, 3:] *= scale[:, 1:] / math.sqrt(3.0)
     z_q = quaternion_hemisphere(quaternion_normalize(quaternion_multiply(quaternion_exp(error[:, 3:]), quaternions)))
     return positions + error[:, :3], z_q
