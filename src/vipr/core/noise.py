@@ -245,9 +245,9 @@ def noise_from_residuals(absolute: list[tuple[torch.Tensor, ...]], relative: lis
     rotation_phi, rotation_share = ar1_plus_white(rotation_series)
     return NoiseModel(
         # Per world axis, pooled over all the pieces: a camera on a vehicle keeps its height, and
-        # the APR learns it, so its height error can be a hundredth of its error across the floor;
-        # one figure for the three axes gave the height the floor's error, and the filters' 95 %
-        # ellipsoids held every test frame.
+        # the APR learns it, so its height error can be far smaller than its error across the
+        # floor; one figure for the three axes gave the height the floor's error, which made the
+        # filters' ellipsoids far too tall (docs/methods.md, "The classical baselines").
         absolute_position_std=[_rms(torch.cat(position_series)[:, axis], 1e-4) for axis in range(3)],
         absolute_rotation_std=_rms(torch.cat(rotation_series), 1e-5),
         relative_position_std=[_rms((dp_errors - dp_bias)[:, axis], 1e-5) for axis in range(3)],
