@@ -247,16 +247,30 @@ def test_noise_is_estimated_from_residuals_white_and_correlated():
     assert noise.position_correlated_fraction > 0.8
 
 
-def test_apr_position_noise_is_estimated_per_world_axis():
-    """A camera that keeps its height: the APR's height error is far smaller than across the floor,
-    and the model keeps that instead of giving every axis one figure."""
+def test_apr_position_noise_has_its_own_height_figure_where_the_cameras_keep_their_height():
+    """A drive on a floor (height within ±0.1 m): the APR's height error keeps its own, far smaller
+    figure, and the floor's two axes share one, whatever the split of the errors between them."""
     positions, rotations = trajectory(400)
     generator = np.random.default_rng(11)
     errors = generator.normal(0, 1.0, (400, 3)) * np.array([1.2, 0.6, 0.02])
     dp, dR = exact_relative(positions, rotations)
     dp_hat = dp + generator.normal(0, 0.01, dp.shape)
     noise = noise_from_residuals([(positions + errors, rotations, positions, rotations)], [(dp_hat, dR, dp, dR)])
-    np.testing.assert_allclose(noise.absolute_position_std, [1.2, 0.6, 0.02], rtol=0.15)
+    floor = np.sqrt((1.2 ** 2 + 0.6 ** 2) / 2)
+    np.testing.assert_allclose(noise.absolute_position_std, [floor, floor, 0.02], rtol=0.15)
+
+
+def test_apr_position_noise_is_one_figure_where_the_cameras_move_in_three_dimensions():
+    """A hand-held camera (height over metres): no axis is special, the three share one figure."""
+    positions, rotations = trajectory(400)
+    positions = positions + np.stack([np.zeros(400), np.zeros(400), np.linspace(0.0, 4.0, 400)], 1)
+    generator = np.random.default_rng(12)
+    errors = generator.normal(0, 1.0, (400, 3)) * np.array([1.2, 0.6, 0.02])
+    dp, dR = exact_relative(positions, rotations)
+    noise = noise_from_residuals([(positions + errors, rotations, positions, rotations)], [(dp, dR, dp, dR)])
+    assert len(set(noise.absolute_position_std)) == 1
+    np.testing.assert_allclose(noise.absolute_position_std[0], np.sqrt((1.2 ** 2 + 0.6 ** 2 + 0.02 ** 2) / 3),
+                               rtol=0.15)
 
 
 def test_correlated_errors_are_not_averaged_away_with_false_confidence():

@@ -211,6 +211,34 @@ def piece_bias_spread(pieces: list[torch.Tensor]) -> torch.Tensor:
     return (means.var(dim=0) - sampling).clamp_min(0.0).sqrt()
 
 
+#: Cameras move in a plane when their spread off it is under this share of their spread along
+#: each of its axes.
+LEVEL_SHARE = 0.1
+
+
+def position_std_per_axis(positions: torch.Tensor, errors: torch.Tensor) -> list[float]:
+    """``[x, y, z]`` the APR's position error (m) per world axis from held-out true positions
+    ``(N, 3)`` and errors ``(N, 3)``.
+
+    A camera on a vehicle keeps its height and the APR learns it, so its error off the plane the
+    cameras move in can be far smaller than across it; one figure for the three axes gave the
+    height the floor's error and made the filters' ellipsoids far too tall. Across the plane one
+    figure for its two axes: a held-out piece covers one lane of the paths, so the split of its
+    errors between those axes is the lane's direction, not the APR's on a new path. So: where the
+    cameras' spread along one world axis is under :data:`LEVEL_SHARE` of their spread along each
+    of the other two, that axis gets its own figure and the other two share one; elsewhere (a
+    hand-held camera, or paths along one line) the three share one.
+    """
+    spread = positions.std(dim=0) if len(positions) > 1 else torch.zeros(3, dtype=positions.dtype)
+    level = int(spread.argmin())
+    across = [axis for axis in range(3) if axis != level]
+    if not bool((spread[level] < LEVEL_SHARE * spread[across]).all()):
+        return [_rms(errors, 1e-4)] * 3
+    figures = [_rms(errors[:, across], 1e-4)] * 3
+    figures[level] = _rms(errors[:, level], 1e-4)
+    return figures
+
+
 def _rms(values: torch.Tensor, floor: float) -> float:
     # A floor keeps a perfect stage from giving a singular filter.
     return float(max(math.sqrt(float(values.pow(2).mean())), floor))
@@ -244,11 +272,8 @@ def noise_from_residuals(absolute: list[tuple[torch.Tensor, ...]], relative: lis
     position_phi, position_share = ar1_plus_white(position_series)
     rotation_phi, rotation_share = ar1_plus_white(rotation_series)
     return NoiseModel(
-        # Per world axis, pooled over all the pieces: a camera on a vehicle keeps its height, and
-        # the APR learns it, so its height error can be far smaller than its error across the
-        # floor; one figure for the three axes gave the height the floor's error, which made the
-        # filters' ellipsoids far too tall (docs/methods.md, "The classical baselines").
-        absolute_position_std=[_rms(torch.cat(position_series)[:, axis], 1e-4) for axis in range(3)],
+        absolute_position_std=position_std_per_axis(torch.cat([p.double() for _, _, p, _ in absolute]),
+                                                    torch.cat(position_series)),
         absolute_rotation_std=_rms(torch.cat(rotation_series), 1e-5),
         relative_position_std=[_rms((dp_errors - dp_bias)[:, axis], 1e-5) for axis in range(3)],
         relative_rotation_std=_rms(dr_errors - dr_bias, 1e-6),
