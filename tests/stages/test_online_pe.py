@@ -297,6 +297,10 @@ def test_the_online_pe_records_its_lookahead_coverage_and_covariances(online_run
     assert metrics["method"] == "pe_online" and metrics["lookahead_frames"] == 1 and metrics["learned"] is True
     for key in ("position_coverage_68", "position_coverage_95", "nees_mean"):
         assert key in metrics
+    # The error model it started from is the EKF's, measured on the same held-out windows.
+    ekf = json.loads((online_run / "fusion_ekf" / "metrics.json").read_text())["noise"]
+    for key in ("absolute_position_std", "absolute_rotation_std", "position_correlation"):
+        np.testing.assert_allclose(metrics["error_model"][key], ekf[key], rtol=1e-5)
     with open(online_run / "pe_online" / "predictions" / "test_covariance.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
     assert rows and list(rows[0]) == ["sequence", "frame", *COVARIANCE_COLUMNS]

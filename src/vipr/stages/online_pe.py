@@ -162,9 +162,16 @@ class OnlinePEModule(AbsolutePoseStage):
         return "pe_online" if self.hparams.lookahead == 1 else "pe_online_lag0"
 
     def method_metrics(self) -> dict:
+        # The error model the filter started from, as the EKF's metrics.json has it: a run of an
+        # older model shows which it was (docs/methods.md, "The classical baselines").
+        network = self.network
+        apr_std = (network.bias_variance + network.white_variance).sqrt()
         return {"lookahead_frames": self.hparams.lookahead, "learned": True,
                 "variance_calibration": self.variance_calibration.tolist(),
-                "apr_hypothesis": self.apr_hypothesis.detach().tolist()}
+                "apr_hypothesis": self.apr_hypothesis.detach().tolist(),
+                "error_model": {"absolute_position_std": apr_std[:3].tolist(),
+                                "absolute_rotation_std": float(apr_std[3]),
+                                "position_correlation": float(network.phi[0])}}
 
     def parameter_groups(self) -> list[dict]:
         others = [parameter for name, parameter in self.named_parameters() if name != "apr_hypothesis_logit"]
