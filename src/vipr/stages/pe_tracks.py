@@ -125,11 +125,10 @@ def synthetic_apr_errors(positions: torch.Tensor, quaternions: torch.Tensor, gen
     With ``noise`` (the APR's errors measured on held-out frames) the sizes (the position's per
     world axis), correlation and white share are the measured ones, each size and the correlation
     time scaled by a factor drawn log-uniformly in [1/2, 2] per stretch; without, a position
-    deviation in [0.1, 3] m and a
-    rotation deviation in [1°, 20°] with a correlation time of 5 to 100 frames. Either way an
-    AR(1) process plus a white part, and with probability 1/2 the sizes change once at a random
-    frame (an APR right in one place and lost in the next). Rotation errors are world-frame
-    rotation vectors applied on the left.
+    deviation in [0.1, 3] m and a rotation deviation in [1°, 20°] with a correlation time of 5 to
+    100 frames. Either way an AR(1) process plus a white part, and with probability 1/2 the sizes
+    change once at a random frame (an APR right in one place and lost in the next). Rotation
+    errors are world-frame rotation vectors applied on the left.
     """
     steps = len(positions)
 
