@@ -7,7 +7,9 @@ pe: {configs: [../recipes/cpu/pe.yaml]}
 # The project's fusions: the online PE (causal, one frame of look-ahead) and the vote PE (17 frames).
 pe_online: {configs: [../recipes/cpu/pe_online.yaml]}
 pe_votes: {configs: [../recipes/cpu/pe_votes.yaml]}
-e2e: {configs: [../recipes/cpu/e2e.yaml]}
+# On one core too: it is ready when the vote PE (one thread) is still training, and would
+# otherwise wait for both cores.
+e2e: {configs: [../recipes/cpu/e2e.yaml], threads: share}
 # Classical baselines none of the paper's methods is: the EKF fusing the tested APR and RPR runs
 # at the online PE's look-ahead (lag 1), causal (lag 0), and the RTS smoother beside the vote PE.
 fusion_ekf: true
